@@ -50,7 +50,7 @@ def main(argv=None) -> dict:
         common.append(f"paths.cache_dir={args.cache_dir}")
     with tempfile.TemporaryDirectory() as tmp:
         fast = _run([*common, "fast_path=true", f"aug_views={args.views}"], Path(tmp) / "fast")
-        exact = _run([*common, f"trainer.max_epochs={args.exact_epochs}", "test=false"],
+        exact = _run([*common, f"trainer.max_epochs={args.exact_epochs}"],
                      Path(tmp) / "exact")
     ft, et = fast["timings"], exact["timings"]
     store = ft["feature_store"]
