@@ -31,6 +31,16 @@ def test_nearest_point_wins():
     assert np.count_nonzero(depth) == 1
 
 
+def test_nearest_point_wins_on_every_pixel_of_a_scrambled_scan():
+    # pixels (2, 1) and (4, 3) each hit three times, interleaved in scan order: each keeps
+    # its own smallest value (12 and 7), never the other pixel's
+    depth = dm([point_at(3, 2, 20.0), point_at(5, 4, 9.0), point_at(3, 2, 12.0),
+                point_at(5, 4, 7.0), point_at(3, 2, 30.0), point_at(5, 4, 8.0)])
+    assert depth[1, 2] == 12.0
+    assert depth[3, 4] == 7.0
+    assert np.count_nonzero(depth) == 2
+
+
 def test_rounding_is_half_to_even_then_minus_one():
     # u = 2.5 rounds to 2 (even) -> column 1; u = 3.5 rounds to 4 -> column 3;
     # v = 1.5 rounds to 2 -> row 1; v = 4.4 rounds to 4 -> row 3

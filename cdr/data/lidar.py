@@ -56,8 +56,8 @@ def lidar_pixels(points: np.ndarray, velo_to_image: np.ndarray, width: int, heig
     """
     if value not in DEPTH_VALUES:
         raise ValueError(f"depth value must be one of {DEPTH_VALUES}, got {value!r}")
-    pts = np.compress(points[:, 0] >= 0, points, axis=0)
-    x, y, z = (pts[:, i].astype(np.float64) for i in range(3))
+    ahead = np.flatnonzero(points[:, 0] >= 0)
+    x, y, z = (points[ahead, i].astype(np.float64) for i in range(3))
     # P · R0 · T · (x, y, z, 1), written out: no BLAS call, so worker processes never start
     # BLAS threads of their own (oversubscribing the cores)
     m = velo_to_image
@@ -68,12 +68,14 @@ def lidar_pixels(points: np.ndarray, velo_to_image: np.ndarray, width: int, heig
         keep = (u >= 0) & (v >= 0) & (u < width) & (v < height)
     vals = (x if value == "velodyne_x" else proj[2])[keep]
     lin = v[keep].astype(np.int64) * width + u[keep].astype(np.int64)
-    # nearest wins: sort by pixel, then value, and keep the first of every pixel
-    order = np.lexsort((vals, lin))
+    # nearest wins: group the points by pixel and keep each group's minimum (one sort of
+    # the pixel indices and a segmented minimum: no two-key sort)
+    if lin.size == 0:
+        return LidarPixels(u=lin, v=lin, value=vals, width=width, height=height)
+    order = np.argsort(lin)
     lin, vals = lin[order], vals[order]
-    first = np.ones(len(lin), dtype=bool)
-    first[1:] = lin[1:] != lin[:-1]
-    lin, vals = lin[first], np.maximum(vals[first], 0.0)
+    starts = np.flatnonzero(np.concatenate(([True], lin[1:] != lin[:-1])))
+    lin, vals = lin[starts], np.maximum(np.minimum.reduceat(vals, starts), 0.0)
     return LidarPixels(u=lin % width, v=lin // width, value=vals, width=width, height=height)
 
 
