@@ -92,6 +92,12 @@ def feature_store(prepared: Prepared, net, *, views: int = 1, augment: bool = Tr
     return store
 
 
+def view_seed(seed: int, view: int) -> int:
+    """The seed of one stored view's stochastic-depth draws, from (seed, view) through NumPy's
+    SeedSequence (neighbouring pairs give unrelated streams)."""
+    return int(np.random.SeedSequence([int(seed), int(view)]).generate_state(1, np.uint64)[0])
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -141,24 +147,43 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
         bar.update(len(batch))
         return out
 
-    features = torch.cat([embed(crops[i:i + batch_size], False)
-                          for i in range(0, len(crops), batch_size)])
-    atomic_save_npy(path / "eval.npy", features.numpy())
+    # an interrupted build keeps its finished parts (eval features, then one file per view)
+    # and the next build picks up after the last of them
+    eval_path = path / "eval.npy"
+    if eval_path.exists():
+        features = torch.from_numpy(np.load(eval_path))
+        bar.update(len(features))
+    else:
+        features = torch.cat([embed(crops[i:i + batch_size], False)
+                              for i in range(0, len(crops), batch_size)])
+        atomic_save_npy(eval_path, features.numpy())
     if with_train:
-        # stochastic depth draws from torch's global generator: seed it for this store
-        torch.manual_seed(seed)
         train = features[:, None].repeat(1, views, 1)
         for view in range(views):
             if view == 0 and not stochastic:
                 continue  # the eval features are view 0
             rows = torch.nonzero(in_pool & (n_views > view)).squeeze(1)
-            for b, i in enumerate(range(0, len(rows), batch_size)):
-                r = rows[i:i + batch_size]
-                batch = crops[r].to(device)
-                if view > 0 and augment:
-                    g = augment_generator(seed, view, b, device)
-                    batch = augment_batch(batch, minority[r].to(device), g)
-                train[r, view] = embed(batch, stochastic)
+            part = path / f"view-{view}.npy"
+            if len(rows) == 0:
+                continue
+            if part.exists():
+                train[rows, view] = torch.from_numpy(np.load(part))
+                bar.update(len(rows))
+                continue
+            # stochastic depth draws from torch's global generator: seed it per view (so a
+            # resumed build equals an uninterrupted one), and give the caller's state back
+            with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+                torch.manual_seed(view_seed(seed, view))
+                out = []
+                for b, i in enumerate(range(0, len(rows), batch_size)):
+                    r = rows[i:i + batch_size]
+                    batch = crops[r].to(device)
+                    if view > 0 and augment:
+                        g = augment_generator(seed, view, b, device)
+                        batch = augment_batch(batch, minority[r].to(device), g)
+                    out.append(embed(batch, stochastic))
+            train[rows, view] = torch.cat(out)
+            atomic_save_npy(part, train[rows, view].numpy())
         atomic_save_npy(path / "train.npy", train.numpy())
         atomic_save_npy(path / "n_views.npy", n_views.numpy())
     bar.close()
@@ -169,3 +194,5 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
         "weights_hash": backbone.weights_hash, "normalize": net.normalize,
         "crops": prepared.crops_dir.name, "rows": len(table),
         "with_train_views": with_train})
+    for part in path.glob("view-*.npy"):
+        part.unlink()

@@ -58,6 +58,45 @@ def test_store_is_reused_and_rebuilt_when_its_key_changes(synthetic_tiny, monkey
         assert store.path != first.path
 
 
+def test_an_interrupted_store_build_resumes_and_equals_an_uninterrupted_one(synthetic_tiny,
+                                                                           monkeypatch):
+    _, prepared = synthetic_tiny
+    table = prepared.load_table()
+    n, n_pool = len(table), int((table["source_split"] == "pool").sum())
+    # authors: stochastic depth on in every view, so the draws of each view must be resumable
+    def clear(path):
+        for f in path.iterdir():
+            f.unlink()
+
+    # an uninterrupted build by this code (a store another test or run left is cleared first)
+    clear(feature_store(prepared, frozen_net("authors"), views=3, progress=False).path)
+    whole = feature_store(prepared, frozen_net("authors"), views=3, progress=False)
+    assert whole.built
+    eval_features, train_features = whole.eval.clone(), whole.train.clone()
+    clear(whole.path)
+
+    count = CountForwards(monkeypatch)
+    original = Backbone.forward
+
+    def interrupted(backbone, x):
+        if count.calls >= n + n_pool:  # eval features and view 0 are done, view 1 starts
+            raise KeyboardInterrupt
+        return original(backbone, x)
+
+    monkeypatch.setattr(Backbone, "forward", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        feature_store(prepared, frozen_net("authors"), views=3, progress=False)
+    kept = sorted(f.name for f in whole.path.glob("*.npy"))
+    assert kept == ["eval.npy", "view-0.npy"] and not (whole.path / "done.json").exists()
+
+    count = CountForwards(monkeypatch)
+    resumed = feature_store(prepared, frozen_net("authors"), views=3, progress=False)
+    assert resumed.built and count.calls == 2 * n_pool  # only views 1 and 2
+    assert torch.equal(resumed.eval, eval_features)
+    assert torch.equal(resumed.train, train_features)
+    assert not list(resumed.path.glob("view-*.npy"))
+
+
 def test_k_views(synthetic_tiny):
     _, prepared = synthetic_tiny
     table = prepared.load_table()

@@ -19,7 +19,8 @@ in turn in one loop, so a change of machine load hits them all alike. The thread
 on a shared machine more threads than free cores make small workloads erratic). Settings:
 the base (fp32, channels_last, `torch.inference_mode`, eager) and one change each:
 contiguous memory format, `torch.no_grad`, `torch.compile` (inductor; on the CPU with weight
-freezing, its inference setting), and on a GPU bf16 autocast, eager and compiled.
+freezing, its inference setting), and bf16 autocast, eager and compiled, on a GPU and on a
+CPU with native bf16 (AVX512-BF16 / AMX).
 The ratio is CDR frames/s ÷ Monodepth2 frames/s, keyed by N (`ratio`); `ratio_cpu_time`
 is the same by CPU time of this process, which other jobs on a shared machine disturb less.
 """
@@ -73,11 +74,12 @@ BASE = Setting()
 
 
 def settings_for(device: torch.device, compile_ok: bool) -> list[Setting]:
-    """The base and one change each; bf16 on a GPU."""
+    """The base and one change each; bf16 where the device computes in it natively."""
     out = [BASE, replace(BASE, channels_last=False), replace(BASE, grad_mode="no_grad")]
     if compile_ok:
         out.append(replace(BASE, compile=True))
-    if device.type == "cuda":
+    if device.type == "cuda" or (device.type == "cpu"
+                                 and torch.ops.mkldnn._is_mkldnn_bf16_supported()):
         out.append(replace(BASE, precision="bf16"))
         if compile_ok:
             out.append(replace(BASE, precision="bf16", compile=True))
