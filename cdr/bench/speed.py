@@ -208,10 +208,15 @@ def measure(net, md2, settings: list[Setting], device: torch.device, box_counts,
     of machine load hits them all alike."""
     width, height = frame_size
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    if device.type == "cpu" and any(s.compile for s in settings):
-        import torch._inductor.config as inductor_config
+    if any(s.compile for s in settings):
+        # the compiled settings share one forward per network, recompiled for each precision,
+        # box count and frame count: past dynamo's default limit of 8 it would fall back to
+        # eager and time that instead
+        torch._dynamo.config.recompile_limit = 64
+        if device.type == "cpu":
+            import torch._inductor.config as inductor_config
 
-        inductor_config.freezing = True
+            inductor_config.freezing = True
     models = models_by_format(net, md2, settings)
     variants = [Variant(s, *models[s.channels_last], device, md2_size) for s in settings]
     frame = torch.randint(0, 256, (1, 3, height, width), dtype=torch.uint8).to(device)
