@@ -36,7 +36,8 @@ from cdr.data.prepare import Prepared
 
 log = logging.getLogger(__name__)
 
-FEATURE_CODE_VERSION = 1
+#: bumped whenever stored features change for the same key (2: stochastic depth seeded per view)
+FEATURE_CODE_VERSION = 2
 
 
 @dataclass
