@@ -18,11 +18,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from cdr.classes import MAJORITY_CLASS
+from cdr.seeds import derived_seed
 
 #: ColorJitter(0.4, 0.4, 0.4, 0.2): factors drawn from U(1 − 0.4, 1 + 0.4), hue from U(−0.2, 0.2)
 JITTER_STRENGTH = 0.4
@@ -242,9 +242,8 @@ def augment_generator(seed: int, epoch: int, batch: int,
                       device: torch.device | str = "cpu") -> torch.Generator:
     """A generator for one batch of one epoch, seeded from (seed, epoch, batch) through
     NumPy's SeedSequence, so neighbouring triples give unrelated streams."""
-    state = np.random.SeedSequence([int(seed), int(epoch), int(batch)])
     generator = torch.Generator(device=device)
-    generator.manual_seed(int(state.generate_state(1, dtype=np.uint64)[0]))
+    generator.manual_seed(derived_seed(seed, epoch, batch, bits=64))
     return generator
 
 

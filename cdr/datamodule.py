@@ -32,6 +32,7 @@ from cdr.data.io import atomic_write_json
 from cdr.data.prepare import Prepared
 from cdr.features import FeatureStore
 from cdr.losses import effective_number_weights
+from cdr.seeds import derived_seed
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +92,7 @@ class EpochOrder(Sampler[int]):
     def __iter__(self):
         if not self.shuffle:
             return iter(range(self.n))
-        g = torch.Generator().manual_seed(_seed(self.seed, self.epoch))
+        g = torch.Generator().manual_seed(derived_seed(self.seed, self.epoch))
         return iter(torch.randperm(self.n, generator=g).tolist())
 
 
@@ -130,10 +131,6 @@ class EpochBatches(Sampler[IndexBatch]):
             yield IndexBatch(chunk[share], self.sampler.epoch, b, len(chunk), share)
 
 
-def _seed(*parts: int) -> int:
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0])
-
-
 def _identity(batch: Batch) -> Batch:
     return batch
 
@@ -166,7 +163,7 @@ class RowsDataset(Dataset):
         elif self.views is None:
             inputs["features"] = self.features[rows]
         else:  # fast path: one of each row's stored views, drawn per (seed, epoch, batch)
-            g = torch.Generator().manual_seed(_seed(self.seed, epoch, batch, 1))
+            g = torch.Generator().manual_seed(derived_seed(self.seed, epoch, batch, 1))
             n_views = self.views[rows]
             choice = (torch.rand(drawn_for, generator=g)[share] * n_views).long()
             inputs["features"] = self.features[rows, choice]

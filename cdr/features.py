@@ -33,6 +33,7 @@ from cdr.augment import augment_batch, augment_generator
 from cdr.classes import MAJORITY_CLASS
 from cdr.data.io import atomic_save_npy, atomic_write_json, stable_hash
 from cdr.data.prepare import Prepared
+from cdr.seeds import derived_seed
 
 log = logging.getLogger(__name__)
 
@@ -91,12 +92,6 @@ def feature_store(prepared: Prepared, net, *, views: int = 1, augment: bool = Tr
         store = _load(path)
     store.built = built
     return store
-
-
-def view_seed(seed: int, view: int) -> int:
-    """The seed of one stored view's stochastic-depth draws, from (seed, view) through NumPy's
-    SeedSequence (neighbouring pairs give unrelated streams)."""
-    return int(np.random.SeedSequence([int(seed), int(view)]).generate_state(1, np.uint64)[0])
 
 
 def _device(name: str) -> torch.device:
@@ -164,9 +159,9 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
             if view == 0 and not stochastic:
                 continue  # the eval features are view 0
             rows = torch.nonzero(in_pool & (n_views > view)).squeeze(1)
-            part = path / f"view-{view}.npy"
             if len(rows) == 0:
                 continue
+            part = path / f"view-{view}.npy"
             if part.exists():
                 train[rows, view] = torch.from_numpy(np.load(part))
                 bar.update(len(rows))
@@ -174,7 +169,7 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
             # stochastic depth draws from torch's global generator: seed it per view (so a
             # resumed build equals an uninterrupted one), and give the caller's state back
             with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-                torch.manual_seed(view_seed(seed, view))
+                torch.manual_seed(derived_seed(seed, view, bits=64))
                 out = []
                 for b, i in enumerate(range(0, len(rows), batch_size)):
                     r = rows[i:i + batch_size]
@@ -183,8 +178,9 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
                         g = augment_generator(seed, view, b, device)
                         batch = augment_batch(batch, minority[r].to(device), g)
                     out.append(embed(batch, stochastic))
-            train[rows, view] = torch.cat(out)
-            atomic_save_npy(part, train[rows, view].numpy())
+            view_features = torch.cat(out)
+            train[rows, view] = view_features
+            atomic_save_npy(part, view_features.numpy())
         atomic_save_npy(path / "train.npy", train.numpy())
         atomic_save_npy(path / "n_views.npy", n_views.numpy())
     bar.close()

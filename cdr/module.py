@@ -6,7 +6,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import lightning as L
-import numpy as np
 import torch
 
 from cdr.batch import Batch
@@ -16,6 +15,7 @@ from cdr.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
 from cdr.metrics import DistanceMetrics, metrics_from_rows, scalars
 from cdr.models.backbone import build_backbone
 from cdr.models.cdr import DEFAULT_WIDTHS, CDRNet
+from cdr.seeds import derived_seed
 
 BACKBONE_PREFIX = "net.backbone."
 
@@ -86,8 +86,7 @@ class CDRModule(L.LightningModule):
     def on_train_epoch_start(self):
         # stochastic depth (the authors' train-mode backbone) draws from torch's global
         # generator: seed it per epoch, so a run resumed at an epoch boundary draws the same
-        torch.manual_seed(int(np.random.SeedSequence([self.hparams.seed, self.current_epoch,
-                                                      2]).generate_state(1)[0]))
+        torch.manual_seed(derived_seed(self.hparams.seed, self.current_epoch, 2))
 
     def training_step(self, batch: Batch, batch_idx: int):
         loss, _, _ = self.model_step(batch)
