@@ -68,6 +68,7 @@ from cdr.data.io import (
     read_image_rgb,
     read_key_value_file,
 )
+from cdr.errors import ConfigError
 from cdr.losses import sigma_metres
 
 log = logging.getLogger("cdr.predict")
@@ -595,8 +596,6 @@ def predict_folder(predictor: Predictor, images, source: BoxSource | None, out_d
 def predict_from_config(cfg) -> dict:
     """`predict.py`: a composed conf/predict.yaml -> predict_folder's summary."""
     from omegaconf import OmegaConf
-
-    from cdr.config import ConfigError
 
     c = OmegaConf.to_container(cfg, resolve=True)
     given = [k for k in ("detections", "labels", "boxes") if c.get(k) not in (None, "")]

@@ -21,27 +21,32 @@ from hydra.utils import instantiate
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from cdr.classes import NUM_CLASSES
 from cdr.config import crop_spec, data_spec, module_kwargs, protocol_spec, sampling_spec, validate
-from cdr.data.io import atomic_write_json
+from cdr.data.crops import CropSpec
+from cdr.data.io import DataError, atomic_write_json
 from cdr.data.prepare import Prepared, prepare
 from cdr.datamodule import CDRDataModule
+from cdr.errors import ConfigError
 from cdr.features import FeatureStore, feature_store
 from cdr.metrics import scalars
 from cdr.module import CDRModule
+from cdr.predict import resolve_checkpoint
 from cdr.results import git_commit, metrics_by_split, package_versions, write_results
 from cdr.scaling import check_launch, is_global_zero
 
 log = logging.getLogger(__name__)
 
 
-def prepare_data(cfg: DictConfig) -> Prepared:
+def prepare_data(cfg: DictConfig, crop: CropSpec | None = None) -> Prepared:
     """Generate the synthetic data when the preset asks for it and it is incomplete, then
-    build (or reuse) the object table and the crop cache."""
+    build (or reuse) the object table and the crop cache of `crop` (by default the config's
+    `crop`)."""
     if cfg.data.get("synthetic"):
         from cdr.data.synthetic import ensure_dataset
 
         ensure_dataset(Path(cfg.data.root), cfg.data.synthetic, int(cfg.data.num_workers))
-    return prepare(data_spec(cfg.data), crop_spec(cfg.crop))
+    return prepare(data_spec(cfg.data), crop or crop_spec(cfg.crop))
 
 
 def features(cfg: DictConfig, prepared: Prepared, net) -> FeatureStore:
@@ -56,8 +61,6 @@ def prepare_caches(cfg: DictConfig) -> None:
     validate(cfg)
     prepared = prepare_data(cfg)
     if cfg.fast_path:
-        from cdr.classes import NUM_CLASSES
-
         features(cfg, prepared, CDRModule(**module_kwargs(cfg, [1.0] * NUM_CLASSES)).net)
 
 
@@ -97,8 +100,6 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
     folder = Path(cfg.resume).resolve()
     saved_path = folder / ".hydra" / "config.yaml"
     if not saved_path.is_file():
-        from cdr.config import ConfigError
-
         raise ConfigError(f"resume: {folder} is not a run folder (no .hydra/config.yaml)")
     saved = OmegaConf.load(saved_path)
     with open_dict(saved):
@@ -239,42 +240,26 @@ def log_hparams(trainer: L.Trainer, cfg: DictConfig, results: dict, metric: floa
 
 
 def checkpoint_path(ckpt: str | Path) -> Path:
-    """A checkpoint file, or a run folder's best (else last) checkpoint."""
-    path = Path(ckpt)
-    if path.is_dir():
-        for name in ("best.ckpt", "last.ckpt"):
-            if (path / "checkpoints" / name).is_file():
-                return path / "checkpoints" / name
-        from cdr.config import ConfigError
-
-        raise ConfigError(f"ckpt: {path} holds no checkpoints/best.ckpt or last.ckpt")
-    if not path.is_file():
-        from cdr.config import ConfigError
-
-        raise ConfigError(f"ckpt: {path} does not exist")
-    return path
+    """A checkpoint file, or a run folder's best (else last) checkpoint; a bad `ckpt=` is a
+    config error."""
+    try:
+        return resolve_checkpoint(ckpt)
+    except DataError as err:
+        raise ConfigError(f"ckpt: {err}") from None
 
 
 def evaluate(cfg: DictConfig) -> dict:
     """Test a trained model on a prepared data set (its crops made with the checkpoint's crop
     settings): metrics.json and predictions.csv in the output folder."""
-    from cdr.data.crops import CropSpec
-
     out = Path(cfg.paths.output_dir)
     ckpt = checkpoint_path(cfg.ckpt)
     model = CDRModule.load_from_checkpoint(ckpt, map_location="cpu")
     crop = CropSpec(**{k: v for k, v in model.hparams.crop.items()
                        if k in CropSpec.__dataclass_fields__})
-    if cfg.data.get("synthetic"):
-        from cdr.data.synthetic import ensure_dataset
-
-        ensure_dataset(Path(cfg.data.root), cfg.data.synthetic, int(cfg.data.num_workers))
-    prepared = prepare(data_spec(cfg.data), crop)
+    prepared = prepare_data(cfg, crop)
     table = prepared.load_table()
     splits = {"test": ("test",), "pool": ("pool",), "all": ("pool", "test")}.get(cfg.split)
     if splits is None:
-        from cdr.config import ConfigError
-
         raise ConfigError(f"split: test, pool or all, got {cfg.split!r}")
     datamodule = CDRDataModule.for_evaluation(prepared, splits, int(cfg.batch_size))
     trainer = L.Trainer(accelerator=cfg.accelerator, devices=1, logger=False,

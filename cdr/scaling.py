@@ -18,6 +18,8 @@ from hydra.experimental.callback import Callback
 from lightning.fabric.utilities.rank_zero import rank_zero_only
 from omegaconf import DictConfig
 
+from cdr.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 #: config keys whose sweep gives the jobs different data: nothing shared to prepare
@@ -64,8 +66,6 @@ def check_launch(trainer, in_multirun: bool) -> None:
         _MultiProcessingLauncher,
         _SubprocessScriptLauncher,
     )
-
-    from cdr.config import ConfigError
 
     launcher = getattr(trainer.strategy, "launcher", None)
     if isinstance(launcher, _MultiProcessingLauncher):

@@ -173,3 +173,17 @@ def test_eval_tests_a_checkpoint_on_real_frames(tmp_path, test_cache, kitti_obje
     done = [json.loads(p.read_text()) for p in (tmp_path / "cache").rglob("crops-*/done.json")]
     assert [d["crop"]["padding"] for d in done] == ["authors"]
     assert done[0]["crop"]["box_norm"] == "nominal" and done[0]["crop"]["cfactor"] == 0.3
+
+
+def test_eval_names_the_ckpt_key_for_a_missing_checkpoint(tmp_path):
+    from cdr.errors import ConfigError
+    from cdr.run import checkpoint_path
+
+    (tmp_path / "run").mkdir()
+    with pytest.raises(ConfigError, match=r"^ckpt: .*run: run folder has no checkpoints/best"):
+        checkpoint_path(tmp_path / "run")
+    with pytest.raises(ConfigError, match=r"^ckpt: .*none\.ckpt: checkpoint file is missing"):
+        checkpoint_path(tmp_path / "none.ckpt")
+    (tmp_path / "run" / "checkpoints").mkdir()
+    (tmp_path / "run" / "checkpoints" / "last.ckpt").write_bytes(b"")
+    assert checkpoint_path(tmp_path / "run") == tmp_path / "run" / "checkpoints" / "last.ckpt"
