@@ -55,7 +55,7 @@ train: $(STAMP) ## the demo: synthetic data, a small ConvNeXt trained from scrat
 	$(PY) train.py experiment=demo
 
 synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 2.5 GB; make train does it too)
-	$(PY) -m cdr.data.synthetic synthetic_demo
+	$(PY) -m cdr.synthetic synthetic_demo
 
 fig3a: $(STAMP) ## Figure 3a: downsampling rnd / NM1 / NM2 (MSE), 5 seeds (KITTI=... PROTOCOL=...)
 fig3b: $(STAMP) ## Figure 3b: loss MSE / WKLD, 5 seeds

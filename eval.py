@@ -7,13 +7,13 @@
 import hydra
 from omegaconf import DictConfig
 
-import cdr.config  # noqa: F401  (registers the path resolvers)
-from cdr.cli import one_line_errors
+import cdr.experiment.config  # noqa: F401  (registers the path resolvers)
+from cdr.errors import one_line_errors
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    from cdr.run import evaluate
+    from cdr.experiment.run import evaluate
 
     with one_line_errors():
         evaluate(cfg)

@@ -10,13 +10,13 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-import cdr.config  # noqa: F401  (registers the path resolvers)
-from cdr.cli import one_line_errors
+import cdr.experiment.config  # noqa: F401  (registers the path resolvers)
+from cdr.errors import one_line_errors
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="predict")
 def main(cfg: DictConfig) -> None:
-    from cdr.predict import predict_from_config
+    from cdr.experiment.predict import predict_from_config
 
     with one_line_errors():
         summary = predict_from_config(cfg)

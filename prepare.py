@@ -9,13 +9,13 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-import cdr.config  # noqa: F401  (registers the path resolvers)
-from cdr.cli import one_line_errors
+import cdr.experiment.config  # noqa: F401  (registers the path resolvers)
+from cdr.errors import one_line_errors
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="prepare")
 def main(cfg: DictConfig) -> None:
-    from cdr.run import prepare_data
+    from cdr.experiment.run import prepare_data
 
     with one_line_errors():
         prepared = prepare_data(cfg)

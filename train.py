@@ -9,13 +9,13 @@
 import hydra
 from omegaconf import DictConfig
 
-import cdr.config  # noqa: F401  (registers the path resolvers)
-from cdr.cli import one_line_errors
+import cdr.experiment.config  # noqa: F401  (registers the path resolvers)
+from cdr.errors import one_line_errors
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float:
-    from cdr.run import run
+    from cdr.experiment.run import run
 
     with one_line_errors():
         return run(cfg)

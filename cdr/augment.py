@@ -1,5 +1,4 @@
-"""Augmentation of minority-class training crops with torchvision's semantics (PAPER.md,
-"Class balancing and augmentation"), batched on tensors and drawn per sample:
+"""Augmentation of minority-class training crops with torchvision's semantics (docs/method.md §9–§11), batched on tensors and drawn per sample:
 
     RandomApply(p=0.5, [ColorJitter(brightness=0.4, contrast=0.4, saturation=0.4, hue=0.2),
                         GaussianBlur(3, sigma=(0.1, 2.0)),

@@ -1,5 +1,4 @@
-"""Train/valid splits and class balancing of the training pool (PAPER.md, "Class balancing
-and augmentation", "Losses" for the class-weight counts, and "Where the two protocols
+"""Train/valid splits and class balancing of the training pool (docs/method.md §9–§11, "Losses" for the class-weight counts, and "Where the two protocols
 differ"). Pure functions of class labels, groups and seeds; the crops enter only through the
 near-miss scorer. The DataModule calls `balance_pool` once per run.
 
@@ -23,52 +22,57 @@ oversampling."""
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import torch
-from filelock import FileLock
 
 from cdr.classes import MAJORITY_CLASS, NUM_CLASSES
-from cdr.data.io import atomic_save_npy, stable_hash
-from cdr.ssim import KINDS, iter_pairwise_scores
+from cdr.errors import check_choice
+from cdr.near_miss import NEAR_MISS_KN, NEAR_MISS_STRATEGIES
+from cdr.protocol import PROTOCOL_CHOICES
 
 log = logging.getLogger(__name__)
 
 STRATEGIES = ("rnd", "nm1", "nm2", "none")
-NEAR_MISS_STRATEGIES = ("nm1", "nm2")
-SPLITS = ("authors", "clean")
-OVERSAMPLING = ("random", "copy")
-WEIGHT_COUNTS = ("authors", "clean")
-#: [clean] Wang SSIM, keep the cars most like the minority; [authors] Monodepth2's
-#: dissimilarity, keep the cars least like it (both: keep the highest scores)
-NEAR_MISS_FLAVOURS = {"clean": "wang", "authors": "md2"}
-
-#: neighbours per car in near-miss (the authors' KN); fewer when there are fewer minority crops
-NEAR_MISS_KN = 10
-#: bumped when the near-miss scores change, so cached scores made by older code are not reused
-NEAR_MISS_CODE_VERSION = 1
-#: (cars, minority crops) per step: small blocks stay in the CPU cache (the step is
-#: memory-bound there); the GPU wants large ones
-DEFAULT_CHUNKS = {"cpu": (2, 64), "cuda": (16, 1024)}
-
+SPLITS = PROTOCOL_CHOICES["split"]
+OVERSAMPLING = PROTOCOL_CHOICES["oversample"]
+WEIGHT_COUNTS = PROTOCOL_CHOICES["weight_counts"]
 #: (car rows, minority rows, "nm1" | "nm2") -> one score per car; the highest are kept
 NearMissFn = Callable[[np.ndarray, np.ndarray, str], np.ndarray]
 
 
-def _choice(key: str, value, allowed) -> str:
-    if value not in allowed:
-        raise ValueError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
-    return value
+@dataclass(frozen=True)
+class SamplingSpec:
+    """The first ablation axis (conf/sampling/*.yaml)."""
+    strategy: str = "rnd"
+    #: cars kept over train + valid (docs/method.md: 7000)
+    majority_size: int = 7000
+    #: every minority class is oversampled to this many times its count
+    oversample_factor: int = 2
+    #: near-miss neighbours per car
+    kn: int = NEAR_MISS_KN
+    valid_fraction: float = 0.2
 
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"sampling.strategy: must be one of {STRATEGIES}, "
+                             f"got {self.strategy!r}")
+        if self.majority_size < 0:
+            raise ValueError(f"sampling.majority_size: must be >= 0, got {self.majority_size}")
+        if self.oversample_factor < 1:
+            raise ValueError(f"sampling.oversample_factor: must be >= 1, got "
+                             f"{self.oversample_factor}")
+        if self.kn < 1:
+            raise ValueError(f"sampling.kn: must be >= 1, got {self.kn}")
 
-def _variant_column(variant: str) -> int:
-    """The column of a near-miss variant in `near_miss_table`."""
-    return NEAR_MISS_STRATEGIES.index(_choice("sampling.strategy", variant, NEAR_MISS_STRATEGIES))
+    @classmethod
+    def from_dict(cls, values) -> SamplingSpec:
+        """From a mapping holding every field, e.g. the `sampling` config node."""
+        return cls(strategy=values["strategy"], majority_size=int(values["majority_size"]),
+                   oversample_factor=int(values["oversample_factor"]), kn=int(values["kn"]),
+                   valid_fraction=float(values["valid_fraction"]))
 
 
 def _class_counts(cls: np.ndarray) -> np.ndarray:
@@ -232,25 +236,26 @@ class BalancedSplit:
     valid: np.ndarray
     #: [authors] oversampled draws can land in valid; [clean] never
     valid_is_copy: np.ndarray
-    #: (NUM_CLASSES,) the class counts the class weights are computed from (PAPER.md, "Losses")
+    #: (NUM_CLASSES,) the class counts the class weights are computed from (docs/method.md §14, §15)
     weight_counts: np.ndarray
     report: dict
 
 
 def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str,
-                 weight_counts: str, majority_size: int = 7000, oversample_factor: int = 2,
-                 valid_fraction: float = 0.2, seed: int = 0, split_seed: int = 0,
-                 near_miss: NearMissFn | None = None) -> BalancedSplit:
+                 weight_counts: str, majority_size: int = SamplingSpec.majority_size,
+                 oversample_factor: int = SamplingSpec.oversample_factor,
+                 valid_fraction: float = SamplingSpec.valid_fraction, seed: int = 0,
+                 split_seed: int = 0, near_miss: NearMissFn | None = None) -> BalancedSplit:
     """Train/valid rows of the pool for one run.
 
     cls: (N,) class ids of the pool (train + valid, never test); groups: (N,) drive or frame
     of each object (needed for `split="clean"`). `seed` draws the random downsampling and
     oversampling (a repeat's seed); `split_seed` the clean split alone. `near_miss` scores
     car rows against minority rows for nm1/nm2 (`NearMissScorer`)."""
-    _choice("sampling.strategy", strategy, STRATEGIES)
-    _choice("protocol.split", split, SPLITS)
-    _choice("protocol.oversample", oversample, OVERSAMPLING)
-    _choice("protocol.weight_counts", weight_counts, WEIGHT_COUNTS)
+    check_choice("sampling.strategy", strategy, STRATEGIES)
+    check_choice("protocol.split", split, SPLITS)
+    check_choice("protocol.oversample", oversample, OVERSAMPLING)
+    check_choice("protocol.weight_counts", weight_counts, WEIGHT_COUNTS)
     if int(majority_size) != majority_size or majority_size < 0:
         raise ValueError(f"sampling.majority_size must be an integer >= 0; got {majority_size}")
     if int(oversample_factor) != oversample_factor or oversample_factor < 1:
@@ -258,8 +263,7 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
                          f"got {oversample_factor}")
     if not 0 < valid_fraction < 1:
         raise ValueError(f"sampling.valid_fraction must be in (0, 1); got {valid_fraction}")
-    n_splits = round(1 / valid_fraction)
-    if split == "authors" and not np.isclose(n_splits * valid_fraction, 1):
+    if split == "authors" and not np.isclose(round(1 / valid_fraction) * valid_fraction, 1):
         raise ValueError(f"protocol.split=authors needs sampling.valid_fraction = 1/k "
                          f"(k-fold); got {valid_fraction}")
     if strategy in NEAR_MISS_STRATEGIES and near_miss is None:
@@ -267,80 +271,23 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
     cls = np.asarray(cls, dtype=np.int64)
     if cls.ndim != 1 or (len(cls) and (cls.min() < 0 or cls.max() >= NUM_CLASSES)):
         raise ValueError(f"class ids must be a 1-D sequence in 0..{NUM_CLASSES - 1}")
-    majority_size, factor = int(majority_size), int(oversample_factor)
-    rng = np.random.default_rng(seed)
-
-    def keep_cars(cars: np.ndarray, size: int, scores: np.ndarray | None) -> np.ndarray:
-        if strategy == "rnd":
-            return random_downsample(cars, size, rng)
-        return top_scored(cars, scores, size)
-
-    def near_miss_scores(cars: np.ndarray, minority: np.ndarray, where: str) -> np.ndarray:
-        if not len(minority):
-            raise ValueError(f"sampling.strategy={strategy} needs minority objects in {where}; "
-                             f"there are none")
-        return np.asarray(near_miss(cars, minority, strategy))
-
-    rows = np.arange(len(cls))
-    is_car = cls == MAJORITY_CLASS
+    resample = _Resampler(cls, strategy, oversample, int(oversample_factor), near_miss,
+                          np.random.default_rng(seed))
     if split == "authors":
-        pool_cars, pool_minority = rows[is_car], rows[~is_car]
-        if strategy == "none":
-            kept_cars, sequence, is_copy = pool_cars, rows, np.zeros(len(rows), bool)
-        else:
-            scores = (near_miss_scores(pool_cars, pool_minority, "the pool")
-                      if strategy in NEAR_MISS_STRATEGIES else None)
-            kept_cars = keep_cars(pool_cars, majority_size, scores)
-            minority, minority_copy = oversample_minority(pool_minority, cls, factor,
-                                                          oversample, rng)
-            sequence = np.concatenate([kept_cars, minority])
-            is_copy = np.concatenate([np.zeros(len(kept_cars), bool), minority_copy])
-        train_pos, valid_pos = split_authors(cls[sequence], n_splits)
-        train, train_is_copy = sequence[train_pos], is_copy[train_pos]
-        valid, valid_is_copy = sequence[valid_pos], is_copy[valid_pos]
-        # the authors' defect, made visible: objects with rows on both sides
-        report = {"objects_in_train_and_valid": int(len(np.intersect1d(train, valid)))}
+        out = _balance_authors(resample, int(majority_size), valid_fraction)
     else:
         if groups is None:
             raise ValueError("protocol.split=clean needs the group (drive or frame) of "
                              "every object")
-        train_mask, valid_mask, split_report = split_clean(groups, cls, valid_fraction,
-                                                           split_seed)
-        report = {"split": split_report}
-        train_cars, valid_cars = rows[train_mask & is_car], rows[valid_mask & is_car]
-        train_minority = rows[train_mask & ~is_car]
-        valid_minority = rows[valid_mask & ~is_car]
-        if strategy == "none":
-            kept_train, kept_valid = train_cars, valid_cars
-            minority, minority_copy = train_minority, np.zeros(len(train_minority), bool)
-        else:
-            n_valid_cars = round(valid_fraction * majority_size)
-            scores = {"train": None, "valid": None}
-            if strategy in NEAR_MISS_STRATEGIES:
-                # one scoring pass for both sides, against the train-split minority set
-                both = near_miss_scores(np.concatenate([train_cars, valid_cars]),
-                                        train_minority, "the train split")
-                scores = {"train": both[:len(train_cars)], "valid": both[len(train_cars):]}
-            kept_train = np.sort(keep_cars(train_cars, majority_size - n_valid_cars,
-                                           scores["train"]))
-            kept_valid = np.sort(keep_cars(valid_cars, n_valid_cars, scores["valid"]))
-            minority, minority_copy = oversample_minority(train_minority, cls, factor,
-                                                          oversample, rng)
-        kept_cars = np.concatenate([kept_train, kept_valid])
-        train = np.concatenate([kept_train, minority])
-        train_is_copy = np.concatenate([np.zeros(len(kept_train), bool), minority_copy])
-        valid = np.concatenate([kept_valid, valid_minority])
-        valid_is_copy = np.zeros(len(valid), bool)
-
-    if weight_counts == "authors":
-        # before random downsampling; after near-miss downsampling; never oversampled
-        counted = kept_cars if strategy in NEAR_MISS_STRATEGIES else rows[is_car]
-        counts = _class_counts(cls[counted]) + _class_counts(cls[~is_car])
-    else:
-        counts = _class_counts(cls[train[~train_is_copy]])
+        out = _balance_clean(resample, groups, int(majority_size), valid_fraction, split_seed)
+    counts = _weight_counts(resample, out, weight_counts)
+    train, train_is_copy, valid, valid_is_copy = (out.train, out.train_is_copy, out.valid,
+                                                  out.valid_is_copy)
+    report = out.report
     report.update(strategy=strategy, protocol={"split": split, "oversample": oversample,
                                                "weight_counts": weight_counts},
-                  majority_size=majority_size, oversample_factor=factor, seed=int(seed),
+                  majority_size=int(majority_size), oversample_factor=int(oversample_factor),
+                  seed=int(seed),
                   counts={"train": _class_counts(cls[train]).tolist(),
                           "train_copies": _class_counts(cls[train[train_is_copy]]).tolist(),
                           "valid": _class_counts(cls[valid]).tolist(),
@@ -353,106 +300,106 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
                          weight_counts=counts, report=report)
 
 
-# ----------------------------------------------------------------------------------------------
-# Near-miss
+@dataclass
+class _Resampler:
+    """The down- and oversampling of one run: its strategy, near-miss scorer and the one
+    generator every random draw comes from (so the order of the calls fixes the draws)."""
+    cls: np.ndarray
+    strategy: str
+    oversample: str
+    factor: int
+    near_miss: NearMissFn | None
+    rng: np.random.Generator
+
+    @property
+    def rows(self) -> np.ndarray:
+        return np.arange(len(self.cls))
+
+    @property
+    def is_car(self) -> np.ndarray:
+        return self.cls == MAJORITY_CLASS
+
+    def scores(self, cars: np.ndarray, minority: np.ndarray, where: str) -> np.ndarray | None:
+        """Near-miss scores of `cars` against `minority`; None for the other strategies."""
+        if self.strategy not in NEAR_MISS_STRATEGIES:
+            return None
+        if not len(minority):
+            raise ValueError(f"sampling.strategy={self.strategy} needs minority objects in "
+                             f"{where}; there are none")
+        return np.asarray(self.near_miss(cars, minority, self.strategy))
+
+    def keep_cars(self, cars: np.ndarray, size: int, scores: np.ndarray | None) -> np.ndarray:
+        if self.strategy == "rnd":
+            return random_downsample(cars, size, self.rng)
+        return top_scored(cars, scores, size)
+
+    def oversample_minority(self, minority: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return oversample_minority(minority, self.cls, self.factor, self.oversample, self.rng)
 
 
-def near_miss_table(car_crops, minority_crops, flavour: str, *, kn: int = NEAR_MISS_KN,
-                    car_chunk: int | None = None, minority_chunk: int | None = None,
-                    device: torch.device | str = "cpu", progress: bool = True) -> np.ndarray:
-    """NM1 and NM2 scores of every car at once (one pass over the pairs): float32 (M, 2).
-
-    Each car is scored against every minority crop (uint8 or float (·, 3, H, W)); column 0
-    (NM1) is the mean of its KN nearest, column 1 (NM2) of its KN farthest, KN = min(kn,
-    minority count). [clean] Wang SSIM: nearest = most similar; [authors] Monodepth2's
-    dissimilarity: nearest = the smallest values. Either way the keep rule takes the
-    highest scores — the cars most like the minority [clean], least like it [authors]."""
-    kind = KINDS[NEAR_MISS_FLAVOURS[_choice("protocol.near_miss", flavour,
-                                            tuple(NEAR_MISS_FLAVOURS))]]
-    if not len(minority_crops):
-        raise ValueError("near-miss needs at least one minority crop")
-    if kn < 1:
-        raise ValueError(f"near-miss KN must be >= 1; got {kn}")
-    device = torch.device(device)
-    default_cars, default_minority = DEFAULT_CHUNKS.get(device.type, DEFAULT_CHUNKS["cpu"])
-    kn = min(kn, len(minority_crops))
-    table = np.empty((len(car_crops), 2), dtype=np.float32)
-    blocks = iter_pairwise_scores(car_crops, minority_crops, kind.name,
-                                  a_chunk=car_chunk or default_cars,
-                                  b_chunk=minority_chunk or default_minority, device=device,
-                                  progress=progress)
-    for start, block in blocks:
-        nearest = block.topk(kn, dim=1, largest=kind.similarity).values.mean(dim=1)
-        farthest = block.topk(kn, dim=1, largest=not kind.similarity).values.mean(dim=1)
-        table[start:start + len(block)] = torch.stack([nearest, farthest], 1).cpu().numpy()
-    return table
+@dataclass
+class _Sides:
+    train: np.ndarray
+    train_is_copy: np.ndarray
+    valid: np.ndarray
+    valid_is_copy: np.ndarray
+    #: the cars kept by downsampling (train and valid)
+    kept_cars: np.ndarray
+    report: dict
 
 
-def near_miss_scores(car_crops, minority_crops, variant: str, flavour: str, *,
-                     kn: int = NEAR_MISS_KN, car_chunk: int | None = None,
-                     minority_chunk: int | None = None, device: torch.device | str = "cpu",
-                     progress: bool = True) -> np.ndarray:
-    """The (M,) scores of one variant ("nm1" | "nm2"); see `near_miss_table`."""
-    return near_miss_table(car_crops, minority_crops, flavour, kn=kn, car_chunk=car_chunk,
-                           minority_chunk=minority_chunk, device=device,
-                           progress=progress)[:, _variant_column(variant)]
+def _balance_authors(r: _Resampler, majority_size: int, valid_fraction: float) -> _Sides:
+    """[authors] resample the whole pool, then fold 0 of a stratified k-fold over it."""
+    rows, cls = r.rows, r.cls
+    pool_cars, pool_minority = rows[r.is_car], rows[~r.is_car]
+    if r.strategy == "none":
+        kept_cars, sequence, is_copy = pool_cars, rows, np.zeros(len(rows), bool)
+    else:
+        kept_cars = r.keep_cars(pool_cars, majority_size,
+                                r.scores(pool_cars, pool_minority, "the pool"))
+        minority, minority_copy = r.oversample_minority(pool_minority)
+        sequence = np.concatenate([kept_cars, minority])
+        is_copy = np.concatenate([np.zeros(len(kept_cars), bool), minority_copy])
+    train_pos, valid_pos = split_authors(cls[sequence], round(1 / valid_fraction))
+    train, valid = sequence[train_pos], sequence[valid_pos]
+    # the authors' defect, made visible: objects with rows on both sides
+    report = {"objects_in_train_and_valid": int(len(np.intersect1d(train, valid)))}
+    return _Sides(train, is_copy[train_pos], valid, is_copy[valid_pos], kept_cars, report)
 
 
-def _content_hash(array: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()[:16]
+def _balance_clean(r: _Resampler, groups, majority_size: int, valid_fraction: float,
+                   split_seed: int) -> _Sides:
+    """[clean] split by group first, then downsample each side and oversample train only."""
+    rows, is_car = r.rows, r.is_car
+    train_mask, valid_mask, split_report = split_clean(groups, r.cls, valid_fraction,
+                                                       split_seed)
+    train_cars, valid_cars = rows[train_mask & is_car], rows[valid_mask & is_car]
+    train_minority, valid_minority = rows[train_mask & ~is_car], rows[valid_mask & ~is_car]
+    if r.strategy == "none":
+        kept_train, kept_valid = train_cars, valid_cars
+        minority, minority_copy = train_minority, np.zeros(len(train_minority), bool)
+    else:
+        n_valid_cars = round(valid_fraction * majority_size)
+        # one scoring pass for both sides, against the train-split minority set
+        both = r.scores(np.concatenate([train_cars, valid_cars]), train_minority,
+                        "the train split")
+        scores = ((None, None) if both is None
+                  else (both[:len(train_cars)], both[len(train_cars):]))
+        kept_train = np.sort(r.keep_cars(train_cars, majority_size - n_valid_cars, scores[0]))
+        kept_valid = np.sort(r.keep_cars(valid_cars, n_valid_cars, scores[1]))
+        minority, minority_copy = r.oversample_minority(train_minority)
+    valid = np.concatenate([kept_valid, valid_minority])
+    return _Sides(train=np.concatenate([kept_train, minority]),
+                  train_is_copy=np.concatenate([np.zeros(len(kept_train), bool), minority_copy]),
+                  valid=valid, valid_is_copy=np.zeros(len(valid), bool),
+                  kept_cars=np.concatenate([kept_train, kept_valid]),
+                  report={"split": split_report})
 
 
-class NearMissScorer:
-    """The `near_miss` callable of `balance_pool`: scores pool rows of `crops` (uint8 (N, 3,
-    H, W), the crop cache), caching the NM1/NM2 table of each (cars, minority) request as
-    .npy in `cache_dir` (beside the crop cache). The key holds everything the scores depend
-    on: the bytes of the car and minority crops in order, flavour, KN, the code version and
-    the device type (GPU and CPU round differently); a file lock lets parallel jobs wait for
-    the first instead of computing the same table twice."""
-
-    def __init__(self, crops, flavour: str, *, kn: int = NEAR_MISS_KN,
-                 cache_dir: str | Path | None = None, device: torch.device | str = "cpu",
-                 car_chunk: int | None = None, minority_chunk: int | None = None,
-                 progress: bool = True):
-        self.crops = crops
-        self.flavour = _choice("protocol.near_miss", flavour, tuple(NEAR_MISS_FLAVOURS))
-        self.kn = kn
-        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
-        self.device = torch.device(device)
-        self.chunks = dict(car_chunk=car_chunk, minority_chunk=minority_chunk)
-        self.progress = progress
-
-    def cache_path(self, car_crops: np.ndarray, minority_crops: np.ndarray) -> Path:
-        key = stable_hash({"what": "near_miss", "version": NEAR_MISS_CODE_VERSION,
-                           "flavour": self.flavour, "kn": min(self.kn, len(minority_crops)),
-                           "cars": _content_hash(car_crops),
-                           "minority": _content_hash(minority_crops),
-                           "shape": list(np.shape(car_crops)[1:]),
-                           "device": self.device.type})
-        return self.cache_dir / f"near_miss_{self.flavour}_{key}.npy"
-
-    def table(self, car_rows: np.ndarray, minority_rows: np.ndarray) -> np.ndarray:
-        car_crops = np.asarray(self.crops[np.asarray(car_rows)])
-        minority_crops = np.asarray(self.crops[np.asarray(minority_rows)])
-
-        def compute() -> np.ndarray:
-            return near_miss_table(car_crops, minority_crops, self.flavour, kn=self.kn,
-                                   device=self.device, progress=self.progress, **self.chunks)
-
-        if self.cache_dir is None:
-            return compute()
-        path = self.cache_path(car_crops, minority_crops)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with FileLock(str(path) + ".lock"):
-            if path.is_file():
-                log.info("near-miss scores from %s", path)
-                return np.load(path)
-            log.info("near-miss: %d cars x %d minority crops (%s) -> %s", len(car_crops),
-                     len(minority_crops), self.flavour, path)
-            table = compute()
-            atomic_save_npy(path, table)
-        return table
-
-    def __call__(self, car_rows: np.ndarray, minority_rows: np.ndarray,
-                 variant: str) -> np.ndarray:
-        return self.table(car_rows, minority_rows)[:, _variant_column(variant)]
+def _weight_counts(r: _Resampler, sides: _Sides, weight_counts: str) -> np.ndarray:
+    """The class counts the class weights come from (docs/method.md §15)."""
+    if weight_counts == "authors":
+        # before random downsampling; after near-miss downsampling; never oversampled
+        counted = sides.kept_cars if r.strategy in NEAR_MISS_STRATEGIES else r.rows[r.is_car]
+        return _class_counts(r.cls[counted]) + _class_counts(r.cls[~r.is_car])
+    return _class_counts(r.cls[sides.train[~sides.train_is_copy]])

@@ -1,5 +1,5 @@
 """The class table: the seven road-agent classes C0..C6 and how detector and label types map
-onto them (PAPER.md, "Task"). Every other module takes class facts from here."""
+onto them (docs/method.md §2). Every other module takes class facts from here."""
 
 from __future__ import annotations
 
@@ -34,13 +34,8 @@ KITTI_IGNORED_TYPES: frozenset[str] = frozenset({"Misc", "DontCare"})
 
 
 def class_name(cls: int) -> str:
-    """`C2` -> "car"."""
+    """`class_name(2)` -> "car" (C2)."""
     return CLASS_NAMES[int(cls)]
-
-
-def class_label(cls: int) -> str:
-    """Short label used in plots and tables: "C2 car"."""
-    return f"C{int(cls)} {CLASS_NAMES[int(cls)]}"
 
 
 def class_table() -> dict:

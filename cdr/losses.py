@@ -1,4 +1,4 @@
-"""Losses and class weights (PAPER.md, "Losses").
+"""Losses and class weights (docs/method.md §14, §15).
 
 d_max = 80 m, e = (d_hat - d) / d_max, w_c the weight of the sample's class."""
 

@@ -1,4 +1,4 @@
-"""Test metrics (PAPER.md, "Training and evaluation") as a torchmetrics Metric, so the
+"""Test metrics (docs/method.md §16, §18) as a torchmetrics Metric, so the
 states synchronise across processes (DDP) by summation.
 
 Per class MAE with counts (a class absent from the data is absent from the results, never a
@@ -19,8 +19,6 @@ from cdr.classes import CLASS_NAMES, NUM_CLASSES
 
 #: (lo, hi) in metres; the last bin is closed: [70, 80]
 BINS: tuple[tuple[int, int], ...] = tuple((lo, lo + 10) for lo in range(0, 80, 10))
-#: the authors' bins stop at 70 m
-AUTHORS_BINS = BINS[:-1]
 
 
 def bin_name(lo: int, hi: int) -> str:

@@ -1,5 +1,4 @@
-"""Structural similarity of crop pairs, the two kinds near-miss downsampling uses (PAPER.md,
-"Class balancing and augmentation", near-miss):
+"""Structural similarity of crop pairs, the two kinds near-miss downsampling uses (docs/method.md §9–§11, near-miss):
 
 - `ssim_wang`: the standard SSIM of Wang et al. 2004 [clean] — 11×11 Gaussian window
   (σ 1.5), population covariance, data range 1, the map averaged over the positions where the

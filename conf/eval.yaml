@@ -5,8 +5,6 @@ defaults:
   - paths: default
   - hydra: default
   - data: synthetic_demo
-  # crop settings come from the checkpoint; these only satisfy the data presets' interpolations
-  - protocol: authors
 
 task_name: eval
 ckpt: ???

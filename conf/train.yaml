@@ -1,5 +1,5 @@
 # python train.py [group=option ...] [key=value ...]    (python train.py --help lists the groups)
-# Defaults are the paper's (PAPER.md, "Training and evaluation") under protocol=authors; the five
+# Defaults are the paper's (docs/method.md §16, §18) under protocol=authors; the five
 # ablation axes are one override each: sampling=, loss=, cfactor=, decoder=, beta=.
 defaults:
   - _self_

@@ -83,7 +83,7 @@ def compose(config_name: str, overrides: list[str], tmp_path: Path, cache_dir: P
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
-    import cdr.config  # noqa: F401  (resolvers)
+    import cdr.experiment.config  # noqa: F401  (resolvers)
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = hydra_compose(config_name, overrides=[
@@ -99,7 +99,18 @@ def compose(config_name: str, overrides: list[str], tmp_path: Path, cache_dir: P
 @pytest.fixture(scope="session")
 def synthetic_tiny(tmp_path_factory, test_cache):
     """The synthetic_tiny preset, generated and prepared ([authors] crops): (cfg, Prepared)."""
-    from cdr.run import prepare_data
+    from cdr.experiment.run import prepare_data
 
     cfg = compose("train", ["data=synthetic_tiny"], tmp_path_factory.mktemp("tiny"), test_cache)
     return cfg, prepare_data(cfg)
+
+
+def RunIf(*, cuda: bool = False):  # noqa: N802  (a marker factory, used as @RunIf(...))
+    """Skip a test unless the machine has what it needs (lightning-hydra-template's RunIf):
+    `@RunIf(cuda=True)` runs only where torch sees a CUDA device."""
+    import torch
+
+    missing = []
+    if cuda and not torch.cuda.is_available():
+        missing.append("a CUDA device")
+    return pytest.mark.skipif(bool(missing), reason=f"needs {', '.join(missing)}")

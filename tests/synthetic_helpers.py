@@ -16,10 +16,10 @@ from omegaconf import OmegaConf
 
 from cdr.classes import CLASS_NAMES
 from cdr.data.crops import CropSpec
-from cdr.data.io import read_image_rgb
 from cdr.data.kitti_object import list_frame_ids, split_root
 from cdr.data.prepare import DataSpec, prepare
-from cdr.data.synthetic.__main__ import load_data_preset
+from cdr.data.readers import read_image_rgb
+from cdr.synthetic.__main__ import load_data_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_KITTI = ROOT.parent / "shared" / "data" / "kitti" / "object"

@@ -1,5 +1,4 @@
-"""Splits, down/oversampling, near-miss and class-weight counts of both protocols (PAPER.md,
-"Class balancing and augmentation", "Where the two protocols differ")."""
+"""Splits, down/oversampling, near-miss and class-weight counts of both protocols (docs/method.md §9–§11, "Where the two protocols differ")."""
 
 from __future__ import annotations
 
@@ -8,15 +7,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from cdr import balancing
-from cdr.balancing import (
-    NearMissScorer,
-    balance_pool,
-    near_miss_scores,
-    split_authors,
-    split_clean,
-)
+from cdr import balancing, near_miss
+from cdr.balancing import balance_pool, split_authors, split_clean
 from cdr.classes import MAJORITY_CLASS, NUM_CLASSES
+from cdr.near_miss import NearMissScorer, near_miss_scores
 from cdr.ssim import ssim_wang
 
 CAR = MAJORITY_CLASS
@@ -25,7 +19,7 @@ AUTHORS = dict(split="authors", oversample="random", weight_counts="authors")
 
 
 def synthetic_pool(n_frames: int = 3000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Frames of 1..11 objects with the paper's class mix (PAPER.md, "Task": ~89 % cars)."""
+    """Frames of 1..11 objects with the paper's class mix (docs/method.md §2: ~89 % cars)."""
     rng = np.random.default_rng(seed)
     mix = np.array([1413, 589, 29500, 123, 234, 38, 1072], float)
     groups = np.repeat(np.arange(n_frames), rng.integers(1, 12, n_frames))
@@ -345,7 +339,7 @@ def test_near_miss_cache(tmp_path, monkeypatch):
     # a second job with the same inputs reads the file and computes nothing
     def no_compute(*args, **kwargs):
         raise AssertionError("recomputed despite the cache")
-    monkeypatch.setattr(balancing, "near_miss_table", no_compute)
+    monkeypatch.setattr(near_miss, "near_miss_table", no_compute)
     cached = NearMissScorer(crops, "clean", cache_dir=tmp_path, progress=False)
     np.testing.assert_array_equal(cached(cars, minority, "nm1"), first)
     assert cached(cars, minority, "nm2").shape == first.shape  # both variants in one table

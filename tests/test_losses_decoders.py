@@ -1,4 +1,4 @@
-"""Decoders, losses and class weights on hand-computed cases (PAPER.md, "Model" item 4 and
+"""Decoders, losses and class weights on hand-computed cases (docs/method.md §13 and
 "Losses")."""
 
 import math

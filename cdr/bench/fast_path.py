@@ -20,8 +20,8 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-from cdr.config import PROJECT_ROOT
-from cdr.run import run
+from cdr import PROJECT_ROOT
+from cdr.experiment.run import run
 
 AUTHORS_LOOP_SAMPLES_PER_S = 51.0
 

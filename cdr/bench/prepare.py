@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 from cdr.data.crops import CropSpec
-from cdr.data.io import read_image_rgb, read_velodyne
 from cdr.data.prepare import DataSpec, _Call, _map_frames, prepare
+from cdr.data.readers import read_image_rgb, read_velodyne
 
 DEFAULT_SOURCE = Path(__file__).resolve().parents[3] / "shared" / "data" / "kitti" / "object"
 PARTS = {"image_2": ".png", "velodyne": ".bin", "calib": ".txt", "label_2": ".txt"}

@@ -1,11 +1,11 @@
-"""Response speed of CDR against Monodepth2 (PAPER.md, §3.3: "about 10× faster"), end to end
+"""Response speed of CDR against Monodepth2 (the paper's §3.3; docs/method.md §21: "about 10× faster"), end to end
 and network alone, in one process.
 
     python -m cdr.bench.speed [--threads 1] [--json PATH] [--device cpu|cuda] [--quick]
 
 - CDR end to end: a 1242×375 uint8 frame and N boxes in, distances out on the host: resize to
   621×187, crops, ConvNeXt-Small (the paper's backbone), regression block, heads, decoder
-  (`cdr.predict.FrameDistances`, the predictor's path).
+  (`cdr.inference.predictor.FrameDistances`, the predictor's path).
 - Monodepth2 end to end: the same frame resized to 1024×320 (the same antialiased bicubic
   filter; the authors used PIL's LANCZOS), ResNet-18 encoder and depth decoder, the sigmoid
   disparity turned into s and upsampled bilinearly to the frame, D = 5.4 / s (Eq. (1)), then
@@ -44,11 +44,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cdr.bench.monodepth2 import INPUT_SIZE
 from cdr.data.baseline import STEREO_SCALE, sigmoid_to_scaled_disparity
 from cdr.data.crops import NOMINAL_SIZE, resize_frames
 from cdr.data.lidar import box_distance
-from cdr.models.monodepth2 import INPUT_SIZE
-from cdr.predict import FrameDistances
+from cdr.inference.predictor import FrameDistances
 
 BOX_COUNTS = (1, 4, 8, 16)
 FRAMES_PER_CALL = (1, 4, 8)
@@ -287,9 +287,9 @@ def effects(results: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from cdr.bench.monodepth2 import Monodepth2
     from cdr.models.backbone import build_backbone
     from cdr.models.cdr import CDRNet
-    from cdr.models.monodepth2 import Monodepth2
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="CPU threads (fixed)")

@@ -22,17 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cdr.batch import Batch
+from cdr.balancing import SamplingSpec
 from cdr.classes import MAJORITY_CLASS
-from cdr.datamodule import (
-    CDRDataModule,
-    EpochBatches,
-    EpochOrder,
-    ProtocolSpec,
-    RowsDataset,
-    SamplingSpec,
-)
-from cdr.module import CDRModule
+from cdr.protocol import ProtocolSpec
+from cdr.training.batch import Batch
+from cdr.training.datamodule import CDRDataModule, EpochBatches, EpochOrder, RowsDataset
+from cdr.training.module import CDRModule
 
 CROP = {"cfactor": 0.3, "rfactor": 2.0, "filter": "bicubic_aa", "padding": "authors",
         "box_norm": "nominal"}

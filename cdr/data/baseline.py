@@ -1,4 +1,4 @@
-"""Monodepth2 baseline distances (PAPER.md, "Data preparation", step 3).
+"""Monodepth2 baseline distances (docs/method.md §6).
 
 `test_simple.py` writes `<stem>_disp.npy` (scaled disparity s, shape (1, 1, h, w)) or, with
 `--pred_metric_depth`, `<stem>_depth.npy` (metric depth D = 5.4 / s). Either way s is resized
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cdr.data.io import DataError
+from cdr.errors import DataError
 
 #: Monodepth2's stereo scale factor: metric depth = STEREO_SCALE / s
 STEREO_SCALE = 5.4

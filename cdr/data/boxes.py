@@ -1,4 +1,4 @@
-"""Box sources: KITTI `label_2` files and YOLO text detections (PAPER.md, step 1).
+"""Box sources: KITTI `label_2` files and YOLO text detections (docs/method.md §4).
 
 Both end in `Box` records with integer pixel corners (ceil'd, clipped to the image). A box
 that cannot be used drops that object only; the reason is counted in the summary."""
@@ -10,7 +10,8 @@ import os
 from dataclasses import dataclass
 
 from cdr.classes import COCO_TO_CLASS, KITTI_IGNORED_TYPES, KITTI_TYPE_TO_CLASS
-from cdr.data.io import DataError, read_text_lines
+from cdr.data.readers import read_text_lines
+from cdr.errors import DataError
 
 #: YOLOv5x confidence threshold of the paper; detections must be strictly above it
 DEFAULT_CONF_THRESHOLD = 0.8
@@ -95,7 +96,7 @@ def _label_object(fields: list[str], path, n: int) -> LabelObject:
 
 def integer_box(x1: float, y1: float, x2: float, y2: float, width: int, height: int
                 ) -> tuple[int, int, int, int]:
-    """Ceil the four corners (PAPER.md step 1) and clip them to the image.
+    """Ceil the four corners (docs/method.md §4) and clip them to the image.
 
     Raises BoxDropped when a corner lies more than OVERSHOOT_PX outside the image or the
     rounded box has no area."""

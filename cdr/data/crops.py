@@ -1,4 +1,4 @@
-"""Object-centred square crops (PAPER.md, "Preprocessing block", Eq. (2)).
+"""Object-centred square crops (docs/method.md §8, Eq. (2)).
 
 One torch implementation serves the crop cache (data preparation) and the model's
 preprocessing block (training on frames, prediction, export): frames are resized to the

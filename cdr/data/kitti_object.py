@@ -8,7 +8,8 @@ import os
 from pathlib import Path
 
 from cdr.data.frame import Frame
-from cdr.data.io import IMAGE_SUFFIXES, DataError, calib_matrix, read_key_value_file
+from cdr.data.readers import IMAGE_SUFFIXES, calib_matrix, read_key_value_file
+from cdr.errors import DataError
 
 LAYOUT_FOLDER = "training"
 

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from cdr.data.frame import Frame
-from cdr.data.io import DataError, calib_matrix, read_key_value_file
 from cdr.data.kitti_object import image_path_for
+from cdr.data.readers import calib_matrix, read_key_value_file
+from cdr.errors import DataError
 
 FRAME_DIGITS = 10
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from cdr.data.io import DataError, read_text_lines
 from cdr.data.kitti_object import (
     LAYOUT_FOLDER,
     image_path_for,
@@ -18,6 +17,8 @@ from cdr.data.kitti_object import (
     split_root,
 )
 from cdr.data.kitti_raw import FRAME_DIGITS, list_raw_frames, raw_frame, raw_frame_key
+from cdr.data.readers import read_text_lines
+from cdr.errors import DataError
 
 LAYOUTS = ("kitti_object", "kitti_raw")
 

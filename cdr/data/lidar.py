@@ -1,4 +1,4 @@
-"""LIDAR depth maps and the per-box distance rule (PAPER.md, "Data preparation", step 2).
+"""LIDAR depth maps and the per-box distance rule (docs/method.md §5).
 
 `depth_map` is Monodepth2's `generate_depth_map(..., cam=2, vel_depth=True)`; `box_distance`
 is the authors' `get_gt_distance`. The same averaging turns Monodepth2's dense depth into the

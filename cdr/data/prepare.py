@@ -31,17 +31,6 @@ from cdr.data.baseline import baseline_depth
 from cdr.data.boxes import DEFAULT_CONF_THRESHOLD, Box, detection_boxes, label_boxes, read_labels
 from cdr.data.crops import CropSpec, crop_frames
 from cdr.data.frame import Frame
-from cdr.data.io import (
-    DataError,
-    atomic_path,
-    atomic_save_npy,
-    atomic_write_json,
-    atomic_write_text,
-    file_hash,
-    read_image_rgb,
-    read_velodyne,
-    stable_hash,
-)
 from cdr.data.lidar import (
     DEPTH_VALUES,
     MARGIN,
@@ -51,7 +40,17 @@ from cdr.data.lidar import (
     box_distance,
     lidar_pixels,
 )
+from cdr.data.readers import read_image_rgb, read_velodyne
 from cdr.data.table import read_table, write_table
+from cdr.errors import DataError
+from cdr.io import (
+    atomic_path,
+    atomic_save_npy,
+    atomic_write_json,
+    atomic_write_text,
+    file_hash,
+    stable_hash,
+)
 
 log = logging.getLogger(__name__)
 

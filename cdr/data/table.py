@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdr.data.io import atomic_write_text
+from cdr.io import atomic_write_text
 
 TABLE_SCHEMA_VERSION = 1
 
@@ -53,7 +53,7 @@ SCHEMA: tuple[Column, ...] = (
     Column("y2", "int", "box bottom, exclusive"),
     Column("fx", "float", "focal length along x in pixels (P2[0,0])"),
     Column("fy", "float", "focal length along y in pixels (P2[1,1])"),
-    Column("distance", "float", "LIDAR ground-truth distance in metres (PAPER.md step 2)"),
+    Column("distance", "float", "LIDAR ground-truth distance in metres (docs/method.md §5)"),
     Column("n_lidar", "int", "LIDAR values kept after the (m/2, 2m) band"),
     Column("baseline", "float", "Monodepth2 baseline distance in metres; empty without a "
            "disparity file or when its values were invalid"),

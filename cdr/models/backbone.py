@@ -1,4 +1,4 @@
-"""The feature extractor (PAPER.md, "Model", item 2): a ConvNeXt with its weights, frozen or not,
+"""The feature extractor (docs/method.md §12): a ConvNeXt with its weights, frozen or not,
 returning pooled (B, C) features.
 
 Weights come from torchvision's IMAGENET1K_V1 file (downloaded through torch.hub into its cache)

@@ -1,4 +1,4 @@
-"""The CDR network (PAPER.md, "Model"): preprocessing block -> ConvNeXt -> regression block
+"""The CDR network (docs/method.md §12): preprocessing block -> ConvNeXt -> regression block
 -> output and uncertainty heads -> decoder.
 
 One forward serves every path: frames and pixel boxes (prediction, export), crops from the
@@ -55,7 +55,7 @@ class CDRNet(nn.Module):
         self.decoder = build_decoder(decoder)
         #: a1..a4 (base) or a1 (dummy)
         self.output_head = nn.Linear(self.regression.out_dim, self.decoder.n_outputs)
-        #: α, a log-variance; no bias, N(0, 1e-4) weights (PAPER.md, "Model", item 3)
+        #: α, a log-variance; no bias, N(0, 1e-4) weights (docs/method.md §12)
         self.uncertainty_head = nn.Linear(self.regression.out_dim, 1, bias=False)
         nn.init.normal_(self.uncertainty_head.weight, mean=0.0, std=SIGMA_INIT_STD)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),

@@ -1,4 +1,4 @@
-"""Decoders: the network's output activations -> metric distance (PAPER.md, "Model", item 4).
+"""Decoders: the network's output activations -> metric distance (docs/method.md §13).
 
 Inputs are normalised: box width w = (x2 - x1) / W and height h = (y2 - y1) / H, focal
 lengths fx = f_x / W and fy = f_y / H (0.58 and 1.92 on KITTI), W, H the normalisation size.

@@ -1,20 +1,6 @@
-# torchvision's ConvNeXt-Base (widths 128,256,512,1024, depths 3,3,27,3) with ImageNet weights,
-# frozen; 1024-d pooled features.
-# a preset (convnext_tiny, convnext_small, convnext_base), or a free label when widths and depths are set
+# torchvision's ConvNeXt-Base (widths 128,256,512,1024, depths 3,3,27,3); every other key as
+# convnext_small.yaml
+defaults:
+  - convnext_small
+  - _self_
 name: convnext_base
-# stage widths: null for a preset (a custom ConvNeXt sets widths and depths, under another name)
-widths: null
-# blocks per stage: null for a preset
-depths: null
-# rate at the last block, rising linearly from 0 at the first; null: the preset's (0.5)
-stochastic_depth_prob: null
-# initial layer-scale value (loaded weights replace it)
-layer_scale: 1.0e-6
-# torchvision's IMAGENET1K_V1 weights, downloaded through torch.hub into <hub dir>/checkpoints
-pretrained: true
-# a local weights file (torchvision, official facebookresearch or timm format) instead; null: none
-weights: null
-# no gradient to the backbone
-freeze: true
-# frozen backbone in training: authors = train mode (stochastic depth on), eval = always eval mode; unfrozen: ignored
-train_mode: ${protocol.train_mode}

@@ -1,4 +1,4 @@
-# The paper's feature extractor (PAPER.md, "Model", item 2): torchvision's ConvNeXt-Small
+# The paper's feature extractor (docs/method.md §12): torchvision's ConvNeXt-Small
 # (widths 96,192,384,768, depths 3,3,27,3) with ImageNet weights, frozen; 768-d pooled features.
 # a preset (convnext_tiny, convnext_small, convnext_base), or a free label when widths and depths are set
 name: convnext_small

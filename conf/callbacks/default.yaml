@@ -11,7 +11,7 @@ model_checkpoint:
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
   monitor: val/loss
-  # PAPER.md: 10 epochs without a strictly lower validation loss
+  # docs/method.md: 10 epochs without a strictly lower validation loss
   patience: 10
   min_delta: 0.0
   mode: min

@@ -1,4 +1,4 @@
-# Crops (PAPER.md, "Preprocessing block"): frames resized to 1242x375 / rfactor (621x187),
+# Crops (docs/method.md §8): frames resized to 1242x375 / rfactor (621x187),
 # square windows of side 2*ceil(cfactor*187/2) (58 px at 0.3) around the box centre.
 cfactor: ${cfactor}
 rfactor: 2.0

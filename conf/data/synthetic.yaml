@@ -3,7 +3,7 @@
 # Driving scenes written in the KITTI object layout with YOLO detection files and Monodepth2
 # disparity files beside them; they go through the same preparation code as real KITTI.
 #   python prepare.py data=synthetic              (generates when incomplete, then prepares)
-#   python -m cdr.data.synthetic synthetic [--root DIR] [--workers N]
+#   python -m cdr.synthetic synthetic [--root DIR] [--workers N]
 # Every value below is fixed before anyone trains on the data; the generator stores them in
 # <root>/params.json and refuses a folder made with other values. synthetic_demo.yaml and
 # synthetic_tiny.yaml take these values and change only the size.
@@ -114,7 +114,7 @@ synthetic:
     # training-set means and sds for the KITTI types; Bus, Motorcycle and Train from vehicle
     # data: 12 m city buses, motorcycles with rider, single railcars), where they stand and
     # their colours. The shares are set so that the prepared detections (confidence > 0.8,
-    # with LIDAR ground truth) have the paper's mix (PAPER.md, "Task"): measured on the demo
+    # with LIDAR ground truth) have the paper's mix (docs/method.md §2): measured on the demo
     # preset, car 88.9 %, person 4.9 %, truck 2.8 %, bicycle 1.7 %, motorcycle 0.8 %, train
     # 0.5 %, bus 0.4 % (paper: 89.5, 4.3, 3.3, 1.8, 0.4, 0.1, 0.7). People, bicycles and
     # motorcycles are small and found less far, so they get more than that share here.

@@ -1,6 +1,6 @@
 # @package _global_
 # Figure 3a: the downsampling strategy (random, NM1, NM2), with the MSE loss; 5 seeds each.
-# Fixed (PAPER.md): cfactor 0.3, beta 0.99, base decoder.
+# Fixed (docs/method.md): cfactor 0.3, beta 0.99, base decoder.
 defaults:
   - override /loss: mse
 task_name: fig3a

@@ -1,6 +1,6 @@
 # @package _global_
 # Figure 3c: the crop factor (0.3, and 0.5 for the larger value the text lost); 5 seeds each.
-# Fixed (PAPER.md): beta 0.99, WKLD, random downsampling, base decoder.
+# Fixed (docs/method.md): beta 0.99, WKLD, random downsampling, base decoder.
 task_name: fig3c
 hydra:
   mode: MULTIRUN

@@ -1,2 +1,2 @@
-# weighted KL-divergence loss with a predicted log-variance (PAPER.md, "Losses")
+# weighted KL-divergence loss with a predicted log-variance (docs/method.md §14, §15)
 name: wkld

@@ -1,6 +1,6 @@
-# Adam over the trainable parameters (PAPER.md: lr 5e-4)
+# Adam over the trainable parameters (docs/method.md: lr 5e-4)
 lr: 5.0e-4
-# the regression block after the backbone features (PAPER.md: 512, 256, 128, 64, 32)
+# the regression block after the backbone features (docs/method.md: 512, 256, 128, 64, 32)
 widths: [512, 256, 128, 64, 32]
 # auto: store the backbone's weights in checkpoints only when it is trained (a frozen one is
 # re-attached by its weights hash); true / false to force

@@ -1,4 +1,4 @@
-# protocol=authors: exactly as the authors' code ran (PAPER.md, "Where the two protocols differ").
+# protocol=authors: exactly as the authors' code ran (docs/method.md §22).
 # Each switch can also be flipped on its own, e.g. protocol.normalize=true.
 name: authors
 # crops: clipped windows padded on both sides equally (shifts clipped crops)

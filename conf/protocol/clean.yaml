@@ -1,4 +1,4 @@
-# protocol=clean: the authors' defects fixed (PAPER.md, "Where the two protocols differ").
+# protocol=clean: the authors' defects fixed (docs/method.md §22).
 name: clean
 # crops: zeros where the window left the image; the box centre stays at the crop centre
 padding: clean

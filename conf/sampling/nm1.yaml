@@ -1,4 +1,4 @@
-# near-miss downsampling (the KN most similar minority crops), PAPER.md
+# near-miss downsampling (the KN most similar minority crops), docs/method.md
 defaults:
   - rnd
   - _self_

@@ -1,6 +1,6 @@
 # random downsampling of the cars to majority_size, every minority class oversampled x2
 strategy: rnd
-# cars kept over train + valid (PAPER.md: 7000; train gets about 5600, valid 1400)
+# cars kept over train + valid (docs/method.md: 7000; train gets about 5600, valid 1400)
 majority_size: 7000
 # minority classes are oversampled to this many times their count
 oversample_factor: 2

@@ -1,6 +1,6 @@
 _target_: lightning.pytorch.Trainer
 default_root_dir: ${paths.output_dir}
-# PAPER.md: at most 300 epochs, early stopping after 10 without a lower validation loss
+# docs/method.md: at most 300 epochs, early stopping after 10 without a lower validation loss
 max_epochs: 300
 min_epochs: 1
 accelerator: auto

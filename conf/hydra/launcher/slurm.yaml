@@ -2,7 +2,7 @@
 # (one sbatch array for the sweep) of trainer.num_nodes nodes with one task per device
 # (trainer.devices per node). Lightning reads the ranks from SLURM, so DDP needs nothing
 # more. The cache and log folders must be on a file system every node sees; the caches are
-# prepared on the submitting machine before the jobs start (cdr.scaling.PrepareBeforeFanOut).
+# prepared on the submitting machine before the jobs start (cdr.experiment.callbacks.PrepareBeforeFanOut).
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu trainer=ddp \
 #     trainer.devices=4 trainer.num_nodes=2 seed=0,1,2,3,4
 # More sbatch options: hydra.launcher.account=..., hydra.launcher.qos=...,

@@ -1,0 +1,214 @@
+"""Sweeps that end in the paper's figures.
+
+After `python train.py -m <axis>=a,b seed=0,1,2,3,4` the sweep folder gets:
+- `classwise.png`: MAE per class for each swept value, bars = mean over seeds with the
+  sample standard deviation (ddof = 1) as error bars, the Monodepth2 baseline alongside;
+- `distancewise.png`: MAE per distance bin, same series;
+  both with each series' weighted and unweighted MAE (mean ± std) in the top-left corner;
+- `sweep_results.csv` / `sweep_results.md`: mean ± std over seeds, with counts;
+- `sweep_summary.json`: the jobs, which failed and why;
+- `tensorboard/`: both figures as TensorBoard images.
+
+`SweepCallback` does this at the end of a multirun (jobs that failed are listed and the
+process exits non-zero); `python -m cdr.experiment.sweep collect <sweep folder>` rebuilds it from
+whatever finished."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cdr.classes import CLASS_NAMES
+from cdr.experiment.plots import BASELINE, Series, bar_plot
+from cdr.io import atomic_path, atomic_write_json, atomic_write_text
+from cdr.metrics import BINS, bin_name
+
+log = logging.getLogger(__name__)
+
+#: overrides that distinguish repeats, not settings
+REPEAT_KEYS = ("seed",)
+BIN_NAMES = [bin_name(lo, hi) for lo, hi in BINS]
+
+
+@dataclass
+class Job:
+    folder: Path
+    overrides: dict[str, str]
+    metrics: dict | None = None
+    error: str | None = None
+
+    @property
+    def status(self) -> str:
+        return "finished" if self.metrics else "failed" if self.error else "unfinished"
+
+
+@dataclass
+class SweepSummary:
+    folder: Path
+    jobs: list[Job]
+    #: the swept override keys (repeats excluded)
+    keys: list[str]
+    classwise: dict[str, dict[str, float]] = field(default_factory=dict)
+    distancewise: dict[str, dict[str, float]] = field(default_factory=dict)
+    series: list[Series] = field(default_factory=list)
+    baseline: Series | None = None
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[Job]:
+        return [j for j in self.jobs if j.status != "finished"]
+
+
+def read_jobs(sweep_dir: Path) -> list[Job]:
+    jobs = []
+    for folder in sorted((p for p in sweep_dir.iterdir() if (p / ".hydra").is_dir()),
+                         key=lambda p: (len(p.name), p.name)):
+        overrides = yaml.safe_load((folder / ".hydra" / "overrides.yaml").read_text()) or []
+        job = Job(folder, dict(o.split("=", 1) for o in overrides if "=" in o))
+        if (folder / "metrics.json").is_file():
+            job.metrics = json.loads((folder / "metrics.json").read_text())["metrics"]
+        elif (folder / "failed.json").is_file():
+            job.error = json.loads((folder / "failed.json").read_text())["error"]
+        jobs.append(job)
+    return jobs
+
+
+def swept_keys(jobs: list[Job]) -> list[str]:
+    keys: list[str] = []
+    for job in jobs:
+        keys += [k for k in job.overrides if k not in keys]
+    return [k for k in keys if k not in REPEAT_KEYS
+            and len({job.overrides.get(k) for job in jobs}) > 1]
+
+
+def _mean_spread(values: list[float]) -> tuple[float, float]:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    if not values:
+        return float("nan"), float("nan")
+    return float(np.mean(values)), float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
+def _series(name: str, runs: list[dict], kind: str) -> Series:
+    """kind "class" or "bin": per-category mean/spread over the runs' metrics."""
+    cats = CLASS_NAMES if kind == "class" else BIN_NAMES
+    source = "per_class" if kind == "class" else "per_bin"
+    mean, spread = {}, {}
+    for cat in cats:
+        values = [r[source][cat]["mae"] for r in runs if cat in r.get(source, {})
+                  and r[source][cat]["mae"] is not None]
+        if values:
+            mean[cat], spread[cat] = _mean_spread(values)
+    return Series(name, mean, spread, _mean_spread([r["mae_weighted"] for r in runs]),
+                  _mean_spread([r["mae_unweighted"] for r in runs]), len(runs))
+
+
+def collect(sweep_dir: str | Path) -> SweepSummary:
+    """Figures, table and summary of a sweep folder from the jobs that finished."""
+    sweep_dir = Path(sweep_dir)
+    jobs = read_jobs(sweep_dir)
+    keys = swept_keys(jobs)
+    summary = SweepSummary(sweep_dir, jobs, keys)
+    groups: dict[str, list[dict]] = {}
+    for job in jobs:
+        name = ", ".join(f"{k}={job.overrides.get(k, '-')}" for k in keys) or "runs"
+        groups.setdefault(name, [])
+        if job.metrics:
+            groups[name].append(job.metrics)
+    finished = [job.metrics for job in jobs if job.metrics]
+    if finished:
+        first = finished[0]  # the test set and the baseline are the same for every job
+        plotted = {}
+        for kind, categories, title, xlabel, png in (
+                ("class", CLASS_NAMES, "MAE per class", "class", "classwise.png"),
+                ("bin", BIN_NAMES, "MAE per distance bin", "distance (m)", "distancewise.png")):
+            series = [_series(name, runs, kind) for name, runs in groups.items() if runs]
+            baseline = (_series(BASELINE, [first["baseline"]], kind)
+                        if first["baseline"].get("n") else None)
+            present = [c for c in categories if any(c in x.mean for x in series)]
+            fig, drawn = bar_plot(series, present, title, xlabel, baseline)
+            with atomic_path(sweep_dir / png) as tmp:
+                fig.savefig(tmp, format="png", dpi=120)
+            _tensorboard_figure(sweep_dir, f"sweep/{png[:-4]}", fig)
+            summary.figures.append(sweep_dir / png)
+            plotted[kind] = (series, baseline, present, drawn)
+        summary.classwise, summary.distancewise = plotted["class"][3], plotted["bin"][3]
+        summary.series, summary.baseline = plotted["class"][0], plotted["class"][1]
+        _write_table(summary, first, plotted)
+    atomic_write_json(sweep_dir / "sweep_summary.json", {
+        "swept": keys, "figures": [str(p) for p in summary.figures],
+        "jobs": [{"folder": str(j.folder), "overrides": j.overrides, "status": j.status,
+                  "error": j.error} for j in jobs]})
+    return summary
+
+
+def _tensorboard_figure(sweep_dir: Path, tag: str, fig) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(sweep_dir / "tensorboard")) as writer:
+        writer.add_figure(tag, fig, close=True)
+
+
+def _fmt(series: Series, cat: str | None = None) -> str:
+    mean, spread = (series.mean.get(cat, np.nan), series.spread.get(cat, np.nan)) \
+        if cat else series.weighted
+    if not np.isfinite(mean):
+        return ""
+    return f"{mean:.3f}" if series.name == BASELINE else f"{mean:.3f} ± {spread:.3f}"
+
+
+def _write_table(summary: SweepSummary, first: dict, plotted: dict) -> None:
+    """Rows: series (mean ± sample std over seeds), the baseline and the test-object counts;
+    columns: weighted and unweighted MAE, per class, per bin."""
+    class_series, class_base, classes, _ = plotted["class"]
+    bin_series, bin_base, _, _ = plotted["bin"]
+    header = (["series", "runs", "mae_weighted", "mae_unweighted"]
+              + [f"mae/{c}" for c in classes] + [f"mae_bin/{b}" for b in BIN_NAMES])
+    rows = []
+    pairs = list(zip(class_series, bin_series))
+    if class_base is not None:
+        pairs.append((class_base, bin_base))
+    for cs, bs in pairs:
+        unweighted = Series(cs.name, {}, {}, cs.unweighted, cs.unweighted)
+        name = (f"{BASELINE} (on its {first['baseline']['n']} objects)" if cs.name == BASELINE
+                else cs.name)
+        rows.append([name, cs.n_runs, _fmt(cs), _fmt(unweighted)]
+                    + [_fmt(cs, c) for c in classes] + [_fmt(bs, b) for b in BIN_NAMES])
+    rows.append(["count (test objects)", "", first["n"], ""]
+                + [first["per_class"][c]["count"] for c in classes]
+                + [first["per_bin"][b]["count"] for b in BIN_NAMES])
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows([header, *rows])
+    atomic_write_text(summary.folder / "sweep_results.csv", buf.getvalue())
+    md = ["MAE in metres: mean ± sample standard deviation (ddof = 1) over the runs of each "
+          "series (seeds).", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    md += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    if summary.failed:
+        md += ["", f"{len(summary.failed)} job(s) did not finish:"]
+        md += [f"- {j.folder.name} ({', '.join(f'{k}={v}' for k, v in j.overrides.items())}): "
+               f"{j.status}{': ' + j.error if j.error else ''}" for j in summary.failed]
+    atomic_write_text(summary.folder / "sweep_results.md", "\n".join(md) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cdr.experiment.sweep", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect", help="rebuild figures and table of a sweep folder")
+    c.add_argument("folder", type=Path)
+    args = ap.parse_args(argv)
+    summary = collect(args.folder)
+    print(f"{len(summary.jobs)} jobs ({len(summary.failed)} not finished); figures: "
+          + ", ".join(str(p) for p in summary.figures))
+    return 1 if summary.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

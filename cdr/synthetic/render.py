@@ -1,0 +1,364 @@
+"""The camera: exact pinhole ray casting of the scene into image_2, with a depth buffer.
+
+Every pixel's ray (from camera 2's centre through the pixel centre, KITTI's P2) is
+intersected with the ground plane and with every box; the nearest hit wins (occlusion in
+depth order). For boxes turned about the y axis, the x and z slabs of a ray depend on its
+column only and the y slab on its row only, so a box costs a few operations per pixel of
+its image rectangle. Shading is Lambertian under a per-frame sun and sky, with cast shadows
+on the ground, atmospheric haze, then the camera: blur, noise, gamma, 8 bits."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cdr.synthetic.geometry import all_box_corners, project, rot_y, visible_corners
+from cdr.synthetic.scene import ROLE_CODES, Scene
+from cdr.synthetic.surface import NOISE_COARSE, box_surface, ground_surface, sample_noise
+
+GROUND, SKY = -1, -2
+#: rays that meet the ground farther than this see the sky (the horizon haze hides the seam)
+FAR_M = 4000.0
+NEAR_M = 0.1
+#: shadows of things farther than this are a pixel or two: not drawn
+SHADOW_RANGE_M = 150.0
+
+
+def _srgb_table() -> np.ndarray:
+    """8-bit sRGB codes of 16-bit linear values."""
+    x = np.arange(65536, dtype=np.float64) / 65535.0
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)
+
+
+SRGB_LUT = _srgb_table()
+
+
+@dataclass
+class ObjectView:
+    """How an agent appears in the image."""
+    #: pixels the agent would cover without occluders (inside the image)
+    silhouette_px: int
+    #: pixels where it is the nearest surface
+    visible_px: int
+    #: tight boxes (x1, y1, x2, y2, pixel edges) of the visible pixels: "all", "vehicle",
+    #: "rider" (keys only where there are such pixels)
+    boxes: dict
+
+
+@dataclass
+class Rendered:
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) float64 camera-2 z in metres, inf for sky
+    views: list[ObjectView]
+
+
+def _slab(lo: float, hi: float, origin: float, direction: np.ndarray):
+    """Entry and exit parameters of rays o + t·d through the slab lo..hi (one axis)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = (lo - origin) / direction
+        t1 = (hi - origin) / direction
+    near, far = np.fmin(t0, t1), np.fmax(t0, t1)
+    parallel = direction == 0
+    if parallel.any():
+        inside = lo < origin < hi
+        near[parallel] = -np.inf if inside else np.inf
+        far[parallel] = np.inf if inside else -np.inf
+    return near, far
+
+
+@dataclass
+class _PartRays:
+    """The rays of a part's image rectangle in the part's coordinates: origin o, directions
+    (dlx[col], dy[row], dlz[col]) and the slab entries per axis (1D over columns or rows)."""
+    rect: tuple[int, int, int, int]
+    R: np.ndarray
+    o: np.ndarray
+    dirs: tuple[np.ndarray, np.ndarray, np.ndarray]
+    nears: tuple[np.ndarray, np.ndarray, np.ndarray]
+    fars: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+    def t_in(self) -> np.ndarray:
+        """(rows, cols) entry distances, inf where the ray misses."""
+        nx, ny, nz = self.nears
+        fx, fy, fz = self.fars
+        t_in = np.maximum(np.maximum(nx, nz)[None, :], ny[:, None])
+        t_out = np.minimum(np.minimum(fx, fz)[None, :], fy[:, None])
+        t_in[~((t_in < t_out) & (t_in > 0))] = np.inf
+        return t_in
+
+
+class _Caster:
+    """Camera rays: pixel (col u, row v) looks along (dx[u], dy[v], 1) from camera 2's centre."""
+
+    def __init__(self, scene: Scene):
+        rig = scene.rig
+        self.scene = scene
+        self.f, self.cx, self.cy = rig.K[0, 0], rig.K[0, 2], rig.K[1, 2]
+        self.dx = (np.arange(rig.width) - self.cx) / self.f
+        self.dy = (np.arange(rig.height) - self.cy) / self.f
+        self.C = rig.cam_centre
+        self.K0 = rig.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+
+    def rect(self, corners: np.ndarray):
+        """The image rectangle (u0, u1, v0, v1) a box with these corners can cover, or None."""
+        sc = self.scene
+        pts = visible_corners(corners - self.C, NEAR_M)
+        if len(pts) == 0:
+            return None
+        uv = project(self.K0, pts)
+        u0 = max(int(np.floor(uv[:, 0].min())) - 1, 0)
+        u1 = min(int(np.ceil(uv[:, 0].max())) + 2, sc.rig.width)
+        v0 = max(int(np.floor(uv[:, 1].min())) - 1, 0)
+        v1 = min(int(np.ceil(uv[:, 1].max())) + 2, sc.rig.height)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return u0, u1, v0, v1
+
+    def rays(self, k: int, rect) -> _PartRays:
+        """For a box turned about y, R^T (dx, dy, 1) = (c·dx - s, dy, s·dx + c): the x and z
+        slabs depend on the column only, the y slab on the row only."""
+        sc = self.scene
+        u0, u1, v0, v1 = rect
+        R = rot_y(sc.part_ry[k])
+        o = R.T @ (self.C - sc.part_loc[k])
+        c, s = R[0, 0], R[0, 2]
+        dx, dy = self.dx[u0:u1], self.dy[v0:v1]
+        dirs = (c * dx - s, dy, s * dx + c)
+        lo, hi = sc.part_lo[k], sc.part_hi[k]
+        slabs = [_slab(lo[i], hi[i], o[i], dirs[i]) for i in range(3)]
+        return _PartRays(rect, R, o, dirs, tuple(x[0] for x in slabs),
+                         tuple(x[1] for x in slabs))
+
+
+def render(scene: Scene, p, rng: np.random.Generator) -> Rendered:
+    rig, light = scene.rig, scene.light
+    W, H = rig.width, rig.height
+    cast = _Caster(scene)
+    n = rig.ground_normal
+    denom = n[0] * cast.dx[None, :] + n[1] * cast.dy[:, None] + n[2]
+    with np.errstate(divide="ignore"):
+        t_ground = np.where(denom > 1e-9, (rig.cam_height - n @ cast.C) / denom, np.inf)
+    t_ground[t_ground * np.sqrt(1 + cast.dx[None, :] ** 2 + cast.dy[:, None] ** 2) > FAR_M] = \
+        np.inf
+    depth = t_ground.copy()
+    ident = np.where(np.isfinite(depth), GROUND, SKY).astype(np.int32)
+
+    n_obj = len(scene.objects)
+    corners = all_box_corners(scene.part_lo, scene.part_hi, scene.part_ry, scene.part_loc)
+    rects = [cast.rect(c) for c in corners]
+    obj_rect = [None] * n_obj
+    for k, rect in enumerate(rects):
+        o = scene.part_obj[k]
+        if o >= 0 and rect is not None:
+            r0 = obj_rect[o]
+            obj_rect[o] = rect if r0 is None else (min(r0[0], rect[0]), max(r0[1], rect[1]),
+                                                   min(r0[2], rect[2]), max(r0[3], rect[3]))
+    silhouettes = [None if r is None else np.zeros((r[3] - r[2], r[1] - r[0]), dtype=bool)
+                   for r in obj_rect]
+    part_rays = [None if rect is None else cast.rays(k, rect) for k, rect in enumerate(rects)]
+    for k, rays in enumerate(part_rays):
+        if rays is None:
+            continue
+        u0, u1, v0, v1 = rays.rect
+        t_in = rays.t_in()
+        win = depth[v0:v1, u0:u1]
+        closer = t_in < win
+        win[closer] = t_in[closer]
+        ident[v0:v1, u0:u1][closer] = k
+        o = scene.part_obj[k]
+        if o >= 0:
+            R0 = obj_rect[o]
+            silhouettes[o][v0 - R0[2]:v1 - R0[2], u0 - R0[0]:u1 - R0[0]] |= np.isfinite(t_in)
+
+    linear = np.zeros((H, W, 3), dtype=np.float32)
+    _shade_sky(linear, ident == SKY, cast, scene)
+    _shade_ground(linear, ident == GROUND, depth, cast, scene, corners)
+    for k, rays in enumerate(part_rays):
+        if rays is not None:
+            _shade_part(linear, ident, depth, k, rays, scene)
+    # haze: light scattered in the air towards the camera over the ray's length
+    ray_len = np.where(ident == SKY, 0.0, depth).astype(np.float32) * np.sqrt(
+        1 + cast.dx[None, :] ** 2 + cast.dy[:, None] ** 2).astype(np.float32)
+    trans = np.exp(ray_len * np.float32(-1.0 / light.visibility))[..., None]
+    linear *= trans
+    linear += light.sky_horizon.astype(np.float32) * (1 - trans)
+    views = _object_views(scene, ident, silhouettes, obj_rect)
+    return Rendered(image=_camera(linear, p.camera_noise, light, rng), depth=depth, views=views)
+
+
+def _shade_sky(linear, mask, cast: _Caster, scene: Scene):
+    light, n = scene.light, scene.rig.ground_normal
+    vv, uu = np.nonzero(mask)
+    d = np.stack([cast.dx[uu], cast.dy[vv], np.ones(len(uu))], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    up = np.clip(-(d @ n), 0.0, 1.0)
+    blend = np.clip(up * 3.0, 0.0, 1.0)[:, None] ** 0.7
+    colour = light.sky_horizon * (1 - blend) + light.sky_zenith * blend
+    # clouds: coarse noise on a plane overhead, so they shrink towards the horizon
+    height = np.maximum(up, 0.02)
+    cloud = sample_noise(NOISE_COARSE, 40 * d[:, 0] / height + 50, 40 * d[:, 2] / height)
+    cover = np.clip((cloud - 0.3) * 0.6, 0.0, 1.0)[:, None] * (0.3 if light.overcast else 1.0)
+    linear[vv, uu] = colour * (1 - cover) + light.sky_horizon * 1.15 * cover
+
+
+def _sutherland_hodgman(poly: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
+    """Clip a polygon (N, 2) to the half-plane normal·x >= offset."""
+    out = []
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        da, db = normal @ a - offset, normal @ b - offset
+        if da >= 0:
+            out.append(a)
+        if da * db < 0:
+            out.append(a + (b - a) * (da / (da - db)))
+    return np.array(out).reshape(-1, 2)
+
+
+def _ground_polygon(points: np.ndarray, scene: Scene, shift: int) -> np.ndarray | None:
+    """Image polygon (fixed point, `shift` fractional bits) of the convex hull of ground
+    points given in ground coordinates (a, b), clipped to the space in front of the camera."""
+    rig = scene.rig
+    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    # camera-2 z of a ground point is linear in (a, b)
+    zc = np.array([rig.e1[2], rig.e2[2]])
+    z0 = rig.cam_height * rig.ground_normal[2] - rig.cam_centre[2]
+    hull = _sutherland_hodgman(hull, zc, 1.0 - z0)
+    if len(hull) < 3:
+        return None
+    pts = rig.ground_point(hull[:, 0], hull[:, 1])
+    uv = project(rig.P["P2"], pts)
+    uv = np.clip(uv, -1e4, 1e4)
+    return np.round(uv * (1 << shift)).astype(np.int32)
+
+
+def _shadow_masks(scene: Scene, part_corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sun shadows of every box, and contact shadows under agents, on the ground."""
+    rig, light = scene.rig, scene.light
+    n = rig.ground_normal
+    shift = 4
+    sun = np.zeros((rig.height, rig.width), dtype=np.uint8)
+    contact = np.zeros_like(sun)
+    toward = -(n @ light.sun_dir)  # > 0: the sun is above the ground
+    for corners in part_corners:
+        if corners[:, 2].max() < 1.0 or corners[:, 2].min() > SHADOW_RANGE_M:
+            continue
+        if toward > 0.05:
+            steps = (rig.cam_height - corners @ n) / toward
+            shadow = corners - steps[:, None] * light.sun_dir
+            poly = _ground_polygon(np.stack([shadow @ rig.e1, shadow @ rig.e2], axis=1), scene,
+                                   shift)
+            if poly is not None:
+                cv2.fillConvexPoly(sun, poly, 255, lineType=cv2.LINE_AA, shift=shift)
+    for obj in scene.objects:
+        corners = obj.corners()
+        centre = corners.mean(axis=0)
+        grown = centre + (corners - centre) * 1.15
+        poly = _ground_polygon(np.stack([grown @ rig.e1, grown @ rig.e2], axis=1), scene, shift)
+        if poly is not None:
+            cv2.fillConvexPoly(contact, poly, 255, lineType=cv2.LINE_AA, shift=shift)
+    sigma = max(light.shadow_blur_px, 0.1)
+    sun_f = cv2.GaussianBlur(sun.astype(np.float32) / 255.0, (0, 0), sigma)
+    contact_f = cv2.GaussianBlur(contact.astype(np.float32) / 255.0, (0, 0), 2 * sigma)
+    return sun_f, contact_f
+
+
+def _shade_ground(linear, mask, depth, cast: _Caster, scene: Scene, part_corners):
+    rig, light, road = scene.rig, scene.light, scene.road
+    vv, uu = np.nonzero(mask)
+    t = depth[vv, uu]
+    # ground coordinates a = e1·X, b = e2·X of X = C + t (dx, dy, 1), separably
+    a = rig.e1 @ cast.C + t * ((rig.e1[0] * cast.dx)[uu] + (rig.e1[1] * cast.dy)[vv] + rig.e1[2])
+    b = rig.e2 @ cast.C + t * ((rig.e2[0] * cast.dx)[uu] + (rig.e2[1] * cast.dy)[vv] + rig.e2[2])
+    r, s = road.to_road(a, b)
+    # a pixel's width on the ground: the footprint that antialiases painted lines
+    albedo, _ = ground_surface(road, r, s, np.maximum(t / cast.f, 1e-3))
+    sun_mask, contact_mask = _shadow_masks(scene, part_corners)
+    up = -rig.ground_normal
+    direct = max(float(up @ light.sun_dir), 0.0) * (1 - sun_mask[vv, uu])
+    ambient = 1.0 - 0.6 * contact_mask[vv, uu]
+    irradiance = light.sky_ambient * ambient[:, None] + light.sun * direct[:, None]
+    linear[vv, uu] = albedo * irradiance
+
+
+#: the six faces of a box: outward normals in box coordinates, indexed by 2 * axis + (sign > 0)
+FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
+                        dtype=np.float64)
+
+
+def _shade_part(linear, ident, depth, k: int, rays: _PartRays, scene: Scene):
+    u0, u1, v0, v1 = rays.rect
+    mask = ident[v0:v1, u0:u1] == k
+    if not mask.any():
+        return
+    light = scene.light
+    rows, cols = np.nonzero(mask)
+    t = depth[v0:v1, u0:u1][rows, cols]
+    d = (rays.dirs[0][cols], rays.dirs[1][rows], rays.dirs[2][cols])
+    q = np.stack([rays.o[i] + t * d[i] for i in range(3)], axis=1)
+    ex, ey, ez = rays.nears[0][cols], rays.nears[1][rows], rays.nears[2][cols]
+    axis = np.where((ex >= ey) & (ex >= ez), 0, np.where(ey >= ez, 1, 2))
+    d_axis = np.choose(axis, d)
+    sign = -np.sign(d_axis)
+    face = 2 * axis + (sign > 0)
+    albedo, glass, _ = box_surface(scene.materials[k], axis, sign, q, scene.part_lo[k],
+                                   scene.part_hi[k])
+    normals = FACE_NORMALS @ rays.R.T
+    up = normals @ -scene.rig.ground_normal
+    irradiance = light.sky_ambient * (0.7 + 0.3 * up)[:, None] + light.sun * np.maximum(
+        normals @ light.sun_dir, 0.0)[:, None]
+    colour = albedo * irradiance[face]
+    if glass.any():
+        # windows mirror the sky, more so at grazing angles (Fresnel)
+        norm = np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        cos_i = (np.abs(d_axis) / norm)[glass]
+        fresnel = (0.08 + 0.5 * (1 - cos_i) ** 3)[:, None]
+        colour[glass] = colour[glass] * (1 - fresnel) + light.sky_horizon * 0.6 * fresnel
+    linear[v0 + rows, u0 + cols] = colour
+
+
+def _object_views(scene: Scene, ident, silhouettes, obj_rect) -> list[ObjectView]:
+    views = []
+    role = scene.part_role
+    for o, obj in enumerate(scene.objects):
+        rect = obj_rect[o]
+        if rect is None:
+            views.append(ObjectView(0, 0, {}))
+            continue
+        u0, u1, v0, v1 = rect
+        win = ident[v0:v1, u0:u1]
+        parts = np.array(obj.parts)
+        boxes = {}
+        visible = 0
+        for name, sel in (("all", parts), ("vehicle", parts[role[parts] == ROLE_CODES["vehicle"]]),
+                          ("rider", parts[role[parts] == ROLE_CODES["rider"]])):
+            if len(sel) == 0:
+                continue
+            m = np.isin(win, sel)
+            if name == "all":
+                visible = int(m.sum())
+            if m.any():
+                ys, xs = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
+                boxes[name] = (u0 + xs[0], v0 + ys[0], u0 + xs[-1] + 1, v0 + ys[-1] + 1)
+        views.append(ObjectView(int(silhouettes[o].sum()), visible, boxes))
+    return views
+
+
+def _camera(linear: np.ndarray, cn, light, rng: np.random.Generator) -> np.ndarray:
+    """Exposure, white balance, vignetting, lens blur, sensor noise, sRGB, 8 bits."""
+    H, W = linear.shape[:2]
+    # cos^4-like fall-off towards the corners
+    x2 = (((np.arange(W) - W / 2) / (W / 2)) ** 2 * 0.6).astype(np.float32)
+    y2 = (((np.arange(H) - H / 2) / (W / 2)) ** 2 * 0.6).astype(np.float32)
+    vignette = 1.0 - np.float32(rng.uniform(*cn.vignetting)) * (x2[None, :] + y2[:, None])
+    gain = (light.exposure * light.white_balance).astype(np.float32)
+    img = linear.astype(np.float32) * gain * vignette[..., None]
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(*cn.blur_sd_px))
+    np.clip(img, 0.0, 1.5, out=img)
+    read, shot = rng.uniform(*cn.read_noise), rng.uniform(*cn.shot_noise)
+    sd = np.sqrt(np.float32(read * read) + np.float32(shot * shot) * img)
+    img += sd * rng.standard_normal(img.shape, dtype=np.float32)
+    np.clip(img, 0.0, 1.0, out=img)
+    return SRGB_LUT[(img * 65535.0 + 0.5).astype(np.uint16)]

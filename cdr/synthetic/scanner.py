@@ -1,0 +1,142 @@
+"""The LIDAR: a simulated Velodyne HDL-64E ray-cast against the ground and every box.
+
+64 beams in two blocks of fixed elevations (upper +2.0 to -8.33 degrees, lower -8.83 to
+-24.9), one firing per azimuth step; each ray's nearest hit wins, within the maximum range.
+Points are written in velodyne coordinates (x forward, y left, z up) as float32 x, y, z,
+reflectance, like KITTI's .bin files. By default only rays in the camera's field of view are
+cast and only points that project into the image are kept (KITTI's `velodyne_reduced`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cdr.synthetic.geometry import all_box_corners, ray_box, rot_y
+from cdr.synthetic.scene import Scene
+from cdr.synthetic.surface import box_surface, ground_surface
+
+
+def beam_elevations(lp) -> np.ndarray:
+    """Elevations in radians, top beam first."""
+    upper = np.linspace(lp.upper_beams_deg[1], lp.upper_beams_deg[0], lp.beams_per_block)
+    lower = np.linspace(lp.lower_beams_deg[1], lp.lower_beams_deg[0], lp.beams_per_block)
+    return np.radians(np.concatenate([upper, lower]))
+
+
+def _azimuths(scene: Scene, lp) -> np.ndarray:
+    """Firing azimuths (radians, velodyne: 0 forward, positive to the left)."""
+    step = math.radians(lp.horizontal_step_deg)
+    if lp.full_360:
+        return np.arange(-math.pi, math.pi, step)
+    rig = scene.rig
+    f, cx = rig.K[0, 0], rig.K[0, 2]
+    edges = np.array([[-cx / f, 0.0, 1.0], [(rig.width - cx) / f, 0.0, 1.0]])
+    velo = edges @ rig.velo_rotation  # R^T d for each row
+    az = np.arctan2(velo[:, 1], velo[:, 0])
+    margin = math.radians(lp.fov_margin_deg)
+    lo, hi = az.min() - margin, az.max() + margin
+    # whole steps from 0, so the firing pattern does not move with the calibration
+    return np.arange(math.floor(lo / step), math.ceil(hi / step) + 1) * step
+
+
+def _angular_window(corners_velo: np.ndarray, az: np.ndarray, elev: np.ndarray):
+    """Columns and beams whose rays can meet a box (corners in velodyne coordinates)."""
+    xy = corners_velo[:, :2]
+    centre = xy.mean(axis=0)
+    rho_c = float(np.hypot(*centre))
+    reach = float(np.max(np.hypot(*(xy - centre).T)))
+    if rho_c <= reach:  # the box stands around the sensor's axis: every column
+        cols = np.arange(len(az))
+        rho_min = 0.05
+    else:
+        az_c = math.atan2(centre[1], centre[0])
+        delta = np.angle(np.exp(1j * (np.arctan2(xy[:, 1], xy[:, 0]) - az_c)))
+        lo, hi = delta.min(), delta.max()
+        rel = np.angle(np.exp(1j * (az - az_c)))
+        cols = np.nonzero((rel >= lo - 1e-9) & (rel <= hi + 1e-9))[0]
+        rho_min = max(rho_c - reach, 0.05)
+    rho_max = rho_c + reach
+    z_lo, z_hi = corners_velo[:, 2].min(), corners_velo[:, 2].max()
+    top = math.atan2(z_hi, rho_min if z_hi > 0 else rho_max)
+    bottom = math.atan2(z_lo, rho_min if z_lo < 0 else rho_max)
+    beams = np.nonzero((elev <= top + 1e-9) & (elev >= bottom - 1e-9))[0]
+    return cols, beams
+
+
+def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
+    """(N, 4) float32 velodyne points (x, y, z, reflectance)."""
+    lp = p.lidar
+    rig = scene.rig
+    elev = beam_elevations(lp)
+    az = _azimuths(scene, lp)
+    ce, se = np.cos(elev)[:, None], np.sin(elev)[:, None]
+    dv = np.stack([ce * np.cos(az)[None, :], ce * np.sin(az)[None, :],
+                   np.broadcast_to(se, (len(elev), len(az)))], axis=-1)  # (beams, cols, 3)
+    d = dv @ rig.velo_rotation.T  # reference coordinates
+    origin = rig.velo_origin
+    n = rig.ground_normal
+    denom = d @ n
+    with np.errstate(divide="ignore"):
+        best = np.where(denom > 1e-9, (rig.cam_height - n @ origin) / denom, np.inf)
+    best_part = np.full(best.shape, -1, dtype=np.int64)
+    best_axis = np.zeros(best.shape, dtype=np.int64)
+    corners = (all_box_corners(scene.part_lo, scene.part_hi, scene.part_ry, scene.part_loc)
+               - origin) @ rig.velo_rotation
+    # boxes beyond the range, or (in the camera's view only) wholly behind the sensor
+    nearest = np.linalg.norm(corners.mean(axis=1), axis=1) - np.linalg.norm(
+        corners - corners.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+    reachable = nearest <= lp.max_range_m
+    if not lp.full_360:
+        reachable &= corners[..., 0].max(axis=1) > 0
+    for k in np.nonzero(reachable)[0]:
+        lo, hi, ry, loc = scene.part_lo[k], scene.part_hi[k], scene.part_ry[k], scene.part_loc[k]
+        cols, beams = _angular_window(corners[k], az, elev)
+        if len(cols) == 0 or len(beams) == 0:
+            continue
+        R = rot_y(ry)
+        sub = d[beams[:, None], cols[None, :]].reshape(-1, 3)
+        t, axis = ray_box(R.T @ (origin - loc), sub @ R, lo, hi)
+        t = t.reshape(len(beams), len(cols))
+        view = best[beams[:, None], cols[None, :]]
+        closer = t < view
+        if closer.any():
+            bi, ci = np.nonzero(closer)
+            best[beams[bi], cols[ci]] = t[bi, ci]
+            best_part[beams[bi], cols[ci]] = k
+            best_axis[beams[bi], cols[ci]] = axis.reshape(t.shape)[bi, ci]
+    hit = best <= lp.max_range_m
+    t = best[hit]
+    dirs_ref, dirs_velo = d[hit], dv[hit]
+    part, axis = best_part[hit], best_axis[hit]
+    refl = np.zeros(len(t))
+    keep = rng.random(len(t)) >= lp.dropout
+    ground = part < 0
+    X = origin + t[:, None] * dirs_ref
+    if ground.any():
+        r, s = scene.road.to_road(X[ground] @ rig.e1, X[ground] @ rig.e2)
+        _, refl[ground] = ground_surface(scene.road, r, s, np.full(len(r), 0.02))
+        refl[ground] *= 0.4 + 0.6 * np.abs(dirs_ref[ground] @ n)
+    for k in np.unique(part[~ground]):
+        sel = part == k
+        R = rot_y(scene.part_ry[k])
+        q = (X[sel] - scene.part_loc[k]) @ R
+        dl = dirs_ref[sel] @ R
+        sign = -np.sign(dl[np.arange(len(dl)), axis[sel]])
+        _, glass, r_k = box_surface(scene.materials[k], axis[sel], sign, q, scene.part_lo[k],
+                                    scene.part_hi[k])
+        cos_i = np.abs(dl[np.arange(len(dl)), axis[sel]])
+        refl[sel] = r_k * (0.4 + 0.6 * cos_i)
+        keep[np.nonzero(sel)[0][glass]] &= rng.random(int(glass.sum())) >= lp.glass_dropout
+    t_noisy = t + rng.normal(0.0, lp.range_noise_m, len(t))
+    refl = np.clip(refl + rng.normal(0.0, lp.reflectance_noise, len(t)), 0.0, 0.99)
+    points = np.concatenate([t_noisy[:, None] * dirs_velo, refl[:, None]], axis=1)[keep]
+    if not lp.full_360:
+        ref = origin + (points[:, :3] @ rig.velo_rotation.T)
+        cam = ref - rig.cam_centre
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = rig.K[0, 0] * cam[:, 0] / cam[:, 2] + rig.K[0, 2]
+            v = rig.K[1, 1] * cam[:, 1] / cam[:, 2] + rig.K[1, 2]
+        inside = (cam[:, 2] > 0) & (u >= 0) & (u < rig.width) & (v >= 0) & (v < rig.height)
+        points = points[inside]
+    return points.astype(np.float32)

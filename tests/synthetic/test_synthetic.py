@@ -1,0 +1,365 @@
+"""The built-in synthetic data set (cdr.synthetic, conf/data/synthetic*.yaml): files and
+readers, seeds, restarts, the preparation pipeline, geometry, and realism against the real
+KITTI frames in ../shared."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdr.classes import COCO_TO_CLASS, KITTI_TYPE_TO_CLASS
+from cdr.data.baseline import baseline_depth
+from cdr.data.boxes import detection_boxes, read_labels
+from cdr.data.kitti_object import list_frame_ids, object_frame
+from cdr.data.readers import read_image_rgb, read_key_value_file, read_velodyne
+from cdr.errors import DataError
+from cdr.synthetic import ParamsError, check_params, ensure_dataset
+from cdr.synthetic.dataset import format_summary
+from cdr.synthetic.params import as_plain
+from tests.synthetic_helpers import (
+    baseline_errors,
+    pinhole_errors,
+    prepared_table,
+    preset_params,
+    write_look_picture,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo")
+FILES = ("image_2/{}.png", "calib/{}.txt", "velodyne/{}.bin", "yolo/{}.txt",
+         "monodepth2/{}_disp.npy", "label_2/{}.txt")
+
+
+@pytest.fixture(scope="session")
+def tiny(tmp_path_factory) -> Path:
+    """The tiny preset, generated once per session with two worker processes."""
+    root = tmp_path_factory.mktemp("synthetic") / "synthetic_tiny-s0"
+    ensure_dataset(root, preset_params(), num_workers=2)
+    return root
+
+
+@pytest.fixture(scope="session")
+def realism_root(tmp_path_factory) -> Path:
+    """60 frames of another seed: about 320 label objects and 150 detections."""
+    root = tmp_path_factory.mktemp("synthetic") / "realism-s1"
+    ensure_dataset(root, preset_params(seed=1, frames=60), num_workers=2)
+    return root
+
+
+def frame_files(root: Path, frame_id: str) -> dict[str, bytes]:
+    out = {}
+    for pattern in FILES:
+        path = root / "training" / pattern.format(frame_id)
+        if path.exists():
+            out[pattern] = path.read_bytes()
+    return out
+
+
+def kitti_corners(obj) -> np.ndarray:
+    """(8, 3) corners of a label's 3D box, as the KITTI devkit's computeBox3D."""
+    h, w, length = obj.dimensions
+    x = np.array([length, length, -length, -length, length, length, -length, -length]) / 2
+    y = np.array([0, 0, 0, 0, -h, -h, -h, -h])
+    z = np.array([w, -w, -w, w, w, -w, -w, w]) / 2
+    c, s = math.cos(obj.rotation_y), math.sin(obj.rotation_y)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return (R @ np.stack([x, y, z])).T + np.array(obj.location)
+
+
+def velodyne_in_camera(frame) -> np.ndarray:
+    """Velodyne points in rectified camera coordinates: R0_rect · Tr_velo_to_cam."""
+    pts = read_velodyne(frame.velodyne_path)[:, :3].astype(np.float64)
+    return (frame.R0 @ (pts @ frame.velo_to_cam[:, :3].T + frame.velo_to_cam[:, 3]).T).T
+
+
+# ---------------------------------------------------------------------------------------------
+# Files, readers, formats
+
+
+def test_every_file_parses_with_the_kitti_readers(tiny):
+    ids = list_frame_ids(tiny)
+    assert ids == [f"{i:06d}" for i in range(24)]
+    pool = (tiny / "ImageSets" / "pool.txt").read_text().split()
+    test = (tiny / "ImageSets" / "test.txt").read_text().split()
+    assert sorted(pool + test) == ids and len(test) == 6 and not set(pool) & set(test)
+    types = set()
+    for fid in ids:
+        frame = object_frame(tiny, fid)
+        image = read_image_rgb(frame.image_path)
+        assert image.shape == (375, 1242, 3)
+        assert tuple(read_key_value_file(frame.calib_path)) == CALIB_KEYS
+        assert 700 <= frame.fx <= 730 and frame.fx == frame.fy
+        # the velodyne sits above (y < 0) and behind (z < 0) the camera, as on KITTI
+        origin = frame.R0 @ frame.velo_to_cam[:, 3]
+        assert -0.15 < origin[1] < 0 and -0.4 < origin[2] < -0.1
+        assert len(read_velodyne(frame.velodyne_path)) > 5000
+        labels = read_labels(frame.label_path)
+        types |= {o.type for o in labels}
+        det = tiny / "training" / "yolo" / f"{fid}.txt"
+        if det.exists():
+            boxes = detection_boxes(det, 1242, 375, lambda *a: pytest.fail(str(a)), 0.25)
+            confs = [float(line.split()[5]) for line in det.read_text().splitlines()]
+            assert confs == sorted(confs, reverse=True) and all(0.25 <= c < 1 for c in confs)
+            assert {b.cls for b in boxes} <= set(COCO_TO_CLASS.values())
+        base = baseline_depth(tiny / "training" / "monodepth2" / f"{fid}_disp.npy", 1242, 375)
+        assert base.n_invalid == 0 and 0.5 < base.depth.min() < base.depth.max() < 540
+    assert types <= set(KITTI_TYPE_TO_CLASS) | {"DontCare"} and "Car" in types
+
+
+def test_disparity_file_is_what_test_simple_writes(tiny, monodepth2_disp):
+    ours = np.load(tiny / "training" / "monodepth2" / "000000_disp.npy")
+    real = np.load(monodepth2_disp)
+    assert ours.shape == (1, 1, 320, 1024) and ours.dtype == real.dtype == np.float32
+    assert ours.ndim == real.ndim and 0.01 <= ours.min() < ours.max() <= 10
+
+
+def test_label_lines_look_like_kitti(tiny, kitti_object_root):
+    real = (kitti_object_root / "training" / "label_2" / "000001.txt").read_text().splitlines()
+    ours = (tiny / "training" / "label_2" / "000000.txt").read_text().splitlines()
+    assert ours and all(len(line.split()) == 15 for line in ours)
+    # the same number formats: two decimals, an integer occlusion
+    first = [next(x for x in lines if not x.startswith("DontCare")) for lines in (ours, real)]
+    for line in first:
+        fields = line.split()
+        assert fields[2].isdigit() and all(len(f.split(".")[1]) == 2 for f in fields[3:])
+
+
+def test_lidar_is_a_64_beam_scanner(tiny):
+    frame = object_frame(tiny, "000000")
+    pts = read_velodyne(frame.velodyne_path).astype(np.float64)
+    elevation = np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1])))
+    azimuth = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+    assert -25.0 < elevation.min() and elevation.max() < 2.1
+    assert len(np.unique(np.round(elevation, 1))) > 40
+    steps = azimuth / 0.17
+    assert np.abs(steps - np.round(steps)).max() < 1e-3  # firings on a 0.17-degree grid
+    assert 0 <= pts[:, 3].min() and pts[:, 3].max() < 1
+
+
+def test_full_360_lidar_option(tmp_path):
+    params = preset_params(frames=1)
+    params["lidar"]["full_360"] = True
+    ensure_dataset(tmp_path / "s", params, num_workers=0)
+    pts = read_velodyne(tmp_path / "s" / "training" / "velodyne" / "000000.bin")
+    assert (pts[:, 0] < -5).sum() > 1000 and len(pts) > 60000
+
+
+def test_summary_reports_counts_bytes_and_every_parameter(tiny):
+    summary = json.loads((tiny / "summary.json").read_text())
+    assert summary["frames"] == 24 and summary["label_objects"]["Car"] > 20
+    assert 2e6 < sum(summary["bytes_per_frame"].values()) < 4e6
+    plain = as_plain(check_params(preset_params()))
+    text = format_summary(summary, plain)
+    assert "detector.jitter_frac = 0.03" in text and "lidar.full_360 = False" in text
+    assert text.count(" = ") >= 150
+
+
+# ---------------------------------------------------------------------------------------------
+# Seeds, restarts, parameters
+
+
+def test_same_seed_same_bytes_other_seed_other_scenes(tiny, tmp_path):
+    # in one process here, in two workers in the fixture: the same bytes
+    ensure_dataset(tmp_path / "again", preset_params(frames=2), num_workers=0)
+    for fid in ("000000", "000001"):
+        assert frame_files(tmp_path / "again", fid) == frame_files(tiny, fid)
+    ensure_dataset(tmp_path / "other", preset_params(seed=1, frames=1), num_workers=0)
+    other = frame_files(tmp_path / "other", "000000")
+    mine = frame_files(tiny, "000000")
+    assert all(other[k] != mine[k] for k in ("image_2/{}.png", "label_2/{}.txt",
+                                             "velodyne/{}.bin"))
+
+
+def test_restart_keeps_complete_frames_and_finishes_the_rest(tmp_path):
+    root = tmp_path / "s"
+    ensure_dataset(root, preset_params(frames=3), num_workers=0)
+    before = {fid: frame_files(root, fid) for fid in ("000000", "000001", "000002")}
+    kept = root / "training" / "image_2" / "000000.png"
+    stamp = kept.stat().st_mtime_ns
+    # an interrupted frame: image written, label not yet
+    (root / "training" / "label_2" / "000001.txt").unlink()
+    (root / "training" / "monodepth2" / "000001_disp.npy").unlink()
+    (root / "ImageSets" / "test.txt").unlink()
+    ensure_dataset(root, preset_params(frames=3), num_workers=0)
+    assert {fid: frame_files(root, fid) for fid in before} == before
+    assert kept.stat().st_mtime_ns == stamp
+    assert (root / "ImageSets" / "test.txt").exists()
+
+
+WORKERS_AFTER_OPENCV = """
+import cv2, numpy as np, sys
+from pathlib import Path
+from cdr.synthetic import ensure_dataset
+from tests.synthetic_helpers import preset_params
+if __name__ == "__main__":
+    cv2.GaussianBlur(np.zeros((2000, 2000, 3), np.float32), (0, 0), 3.0)  # OpenCV's threads ran
+    ensure_dataset(Path(sys.argv[1]), preset_params(frames=2), num_workers=2)
+"""
+
+
+def test_workers_start_after_the_caller_used_opencv(tmp_path):
+    # workers forked from a process whose OpenCV thread pool ran would hang
+    script = tmp_path / "gen.py"
+    script.write_text(WORKERS_AFTER_OPENCV)
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "s")], cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+                          text=True, timeout=180)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(list_frame_ids(tmp_path / "s")) == 2
+
+
+def test_a_folder_made_with_other_parameters_is_refused_not_deleted(tmp_path):
+    root = tmp_path / "s"
+    ensure_dataset(root, preset_params(frames=1), num_workers=0)
+    with pytest.raises(DataError) as err:
+        ensure_dataset(root, preset_params(frames=1, seed=5), num_workers=0)
+    message = str(err.value)
+    assert str(root) in message and "seed" in message and "\n" not in message
+    assert (root / "training" / "image_2" / "000000.png").exists()
+    (root / "params.json").unlink()
+    with pytest.raises(DataError, match="not a synthetic data set"):
+        ensure_dataset(root, preset_params(frames=1), num_workers=0)
+
+
+@pytest.mark.parametrize("change, key", [
+    (lambda p: p.update(frames=0), "data.synthetic.frames: must be >= 1"),
+    (lambda p: p.update(colour="red"), "data.synthetic.colour: unknown parameter"),
+    (lambda p: p["lidar"].pop("dropout"), "data.synthetic.lidar.dropout: missing"),
+    (lambda p: p["detector"].update(jitter_frac=-1), "data.synthetic.detector.jitter_frac"),
+    (lambda p: p["objects"]["types"].update(Plane=p["objects"]["types"]["Car"]),
+     "data.synthetic.objects.types.Plane: unknown name"),
+    (lambda p: p["camera"]["focal_px"].update(mean=800.0), "data.synthetic.camera.focal_px"),
+])
+def test_bad_parameters_name_their_key(change, key):
+    params = preset_params()
+    change(params)
+    with pytest.raises(ParamsError) as err:
+        check_params(params)
+    assert str(err.value).startswith(key) and "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------------------------------------
+# The pipeline
+
+
+def test_prepare_runs_end_to_end_on_the_tiny_preset(tiny, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "prepare.py", "data=synthetic_tiny", f"data.root={tiny}",
+           f"paths.cache_dir={tmp_path}", f"hydra.run.dir={tmp_path / 'run'}",
+           "data.num_workers=0"]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "is complete" in done.stdout + done.stderr  # reused, not generated again
+    table = next(tmp_path.glob("synthetic_tiny/table-*/objects.csv")).read_text().splitlines()
+    assert len(table) > 25 and ",detections," in table[1]
+
+
+def test_module_cli(tiny, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    run = [sys.executable, "-m", "cdr.synthetic"]
+    done = subprocess.run(run + ["synthetic_tiny", "--root", str(tiny), "--workers", "0"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and str(tiny) in done.stdout, done.stderr[-2000:]
+    bad = subprocess.run(run + ["kitti_object", "--root", str(tmp_path)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "no synthetic block" in bad.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+
+
+def test_label_boxes_are_their_projected_3d_boxes(tiny):
+    checked = 0
+    for fid in list_frame_ids(tiny):
+        frame = object_frame(tiny, fid)
+        for obj in read_labels(frame.label_path):
+            if obj.type == "DontCare" or obj.occluded or obj.truncated:
+                continue
+            homo = np.hstack([kitti_corners(obj), np.ones((8, 1))]) @ frame.P.T
+            uv = homo[:, :2] / homo[:, 2:]
+            box = np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+            assert np.abs(box - np.array(obj.box)).max() <= 1.0, (fid, obj)
+            checked += 1
+    assert checked > 30
+
+
+def test_every_unoccluded_object_within_50m_has_lidar_points_in_its_box(tiny):
+    checked = 0
+    for fid in list_frame_ids(tiny):
+        frame = object_frame(tiny, fid)
+        points = velodyne_in_camera(frame)
+        for obj in read_labels(frame.label_path):
+            if obj.type == "DontCare" or obj.occluded or math.hypot(obj.location[0],
+                                                                    obj.location[2]) > 50:
+                continue
+            h, w, length = obj.dimensions
+            c, s = math.cos(obj.rotation_y), math.sin(obj.rotation_y)
+            R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+            local = (points - np.array(obj.location)) @ R
+            tol = 0.1
+            # above the bottom face by 0.15 m: road points under the box do not count
+            inside = ((np.abs(local[:, 0]) <= length / 2 + tol) & (np.abs(local[:, 2]) <= w / 2 + tol)
+                      & (local[:, 1] >= -h - tol) & (local[:, 1] <= -0.15))
+            assert inside.sum() >= 3, (fid, obj)
+            checked += 1
+    assert checked > 20
+
+
+def test_lidar_distance_of_unoccluded_cars_is_near_their_label_z(tiny, tmp_path):
+    table = prepared_table(tiny, tmp_path, "labels", "tiny_labels")
+    cars = (table["label_type"] == "Car") & (table["occluded"] == 0)
+    gap = np.abs(table["distance"][cars] - table["label_z"][cars])
+    assert cars.sum() > 20 and np.median(gap) < 2.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Realism
+
+
+def _realism(root: Path, kitti_root: Path, cache: Path):
+    synthetic = pinhole_errors(prepared_table(root, cache, "labels", "synthetic_labels"))
+    real = pinhole_errors(prepared_table(kitti_root, cache, "labels", "kitti_labels"))
+    distance, error = baseline_errors(prepared_table(root, cache, "detections", "synthetic"))
+    bins = [error[(distance >= lo) & (distance < hi)].mean()
+            for lo, hi in ((0, 20), (20, 40), (40, 80))]
+    return synthetic.mean(), real.mean(), error.mean(), bins, len(synthetic), len(error)
+
+
+def test_realism_against_kitti(realism_root, kitti_object_root, tmp_path):
+    """A pinhole prior (class-mean heights, label boxes) errs on the synthetic frames as on
+    the real ones; the Monodepth2-like baseline has a network's error, growing with
+    distance."""
+    synthetic, real, base, bins, n_labels, n_base = _realism(realism_root, kitti_object_root,
+                                                             tmp_path)
+    assert n_labels > 250 and n_base > 120
+    assert 0.7 * real <= synthetic <= 1.3 * real, (synthetic, real)
+    assert 1.5 <= base <= 3.0 and bins[0] < bins[1] < bins[2], (base, bins)
+
+
+@pytest.mark.slow
+def test_realism_against_kitti_on_600_frames(tmp_path, kitti_object_root):
+    root = tmp_path / "large-s2"
+    ensure_dataset(root, preset_params(seed=2, frames=600), num_workers=2)
+    synthetic, real, base, bins, _, _ = _realism(root, kitti_object_root, tmp_path)
+    assert 0.8 * real <= synthetic <= 1.2 * real, (synthetic, real)
+    assert 1.8 <= base <= 2.8 and bins[0] < bins[1] < bins[2], (base, bins)
+    table = prepared_table(root, tmp_path, "detections", "large")
+    car_share = np.mean(table["cls"] == 2)
+    assert 0.85 <= car_share <= 0.93, car_share
+
+
+def test_look_picture(tiny, kitti_object_root, tmp_path):
+    out = write_look_picture(tiny, kitti_object_root, tmp_path / "look.png")
+    picture = read_image_rgb(out)
+    assert picture.shape == (3 * 375, 2 * 1242 + 8, 3)
+    if os.environ.get("CDR_LOOK_PICTURE"):  # keep a copy to look at
+        shutil.copy(out, os.environ["CDR_LOOK_PICTURE"])
