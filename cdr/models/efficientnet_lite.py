@@ -22,7 +22,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from cdr.data.io import DataError
+from cdr.errors import DataError
 from cdr.models.convnext import StochasticDepth
 
 #: TF-Lite's input normalisation, (255·x − 127) / 128 for x in [0, 1], as a mean and a std

@@ -13,8 +13,9 @@ import torch
 from torch.nn import functional as F
 
 from cdr.data.boxes import integer_box, read_labels
-from cdr.data.io import DataError, read_image_rgb
 from cdr.data.kitti_object import list_frame_ids, object_frame
+from cdr.data.readers import read_image_rgb
+from cdr.errors import DataError
 from cdr.models import efficientnet_lite as lite
 from cdr.models.convnext import StochasticDepth
 from cdr.models.efficientnet_lite import (
