@@ -62,7 +62,10 @@ class FeatureStore:
 def store_key(prepared: Prepared, net, views: int, augment: bool, seed: int) -> str:
     backbone = net.backbone
     return stable_hash({
-        "crops": prepared.crops_dir.name, "weights": backbone.weights_hash,
+        # the table folder's name is the key of every input file, the crop folder's that of
+        # the table's content and the crop spec: a changed input gives a new store
+        "crops": f"{prepared.table_dir.name}/{prepared.crops_dir.name}",
+        "weights": backbone.weights_hash,
         "normalize": net.normalize, "channels_last": net.channels_last, "views": views,
         "stochastic_depth": _stochastic_depth(net), "augment": augment, "seed": seed,
         "version": FEATURE_CODE_VERSION})

@@ -64,7 +64,7 @@ from cdr.data.io import (
     atomic_path,
     atomic_write_json,
     atomic_write_text,
-    calib_matrix,
+    projection_matrix,
     read_image_rgb,
     read_key_value_file,
 )
@@ -207,7 +207,7 @@ def read_focal_lengths(path: str | os.PathLike) -> tuple[float, float]:
     calib_cam_to_cam.txt)."""
     calib = read_key_value_file(path)
     key = next((k for k in CALIB_KEYS if k in calib), CALIB_KEYS[0])
-    P = calib_matrix(calib, key, (3, 4), path)
+    P = projection_matrix(calib, key, path)
     return float(P[0, 0]), float(P[1, 1])
 
 

@@ -1,11 +1,17 @@
 """Preparation speed against the I/O floor, in one run.
 
     python -m cdr.bench.prepare [--frames 500] [--workers 2] [--source ../shared/data/kitti/object]
+    python -m cdr.bench.prepare --reuse [--frames 500] [--workers 2]
 
 Builds an object root of `--frames` frames (symlinks to the shared KITTI frames, repeated),
 then times (a) `prepare` (LIDAR ground truth, table and crop cache) and (b) the I/O floor:
 decode every image and read every `.bin`, with the same number of worker processes. The
-ratio prepare / floor (frames/s) is the figure of merit; the target is >= 0.7."""
+ratio prepare / floor (frames/s) is the figure of merit; the target is >= 0.7.
+
+`--reuse` times the cache instead: a re-run with nothing changed as a fraction of the fresh
+prepare (target <= 5 %: a stat of every image and scan, a hash of every calib and label
+file), and the re-run after one label file changed as a multiple of preparing that frame's
+chunk of CHUNK_FRAMES frames alone (target <= 2x)."""
 
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ from pathlib import Path
 
 from cdr.data.crops import CropSpec
 from cdr.data.io import read_image_rgb, read_velodyne
-from cdr.data.prepare import DataSpec, _Call, _map_frames, prepare
+from cdr.data.prepare import CHUNK_FRAMES, DataSpec, _Call, _map_frames, prepare
 
 DEFAULT_SOURCE = Path(__file__).resolve().parents[3] / "shared" / "data" / "kitti" / "object"
 PARTS = {"image_2": ".png", "velodyne": ".bin", "calib": ".txt", "label_2": ".txt"}
@@ -40,13 +46,71 @@ def _read_frame(root: str, frame_id: str) -> int:
     return image.size + len(points)
 
 
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def reuse_figures(source: Path, tmp: Path, frames: int, workers: int) -> dict:
+    """Fresh prepare, no-change re-run, re-run after one changed label file, and that
+    frame's chunk prepared alone, on one root."""
+    root = repeated_root(source, tmp / "kitti", frames)
+
+    def spec(root_dir: Path, cache: str) -> DataSpec:
+        return DataSpec(name="bench", root=str(root_dir), cache_dir=str(tmp / cache),
+                        num_workers=workers)
+
+    t_fresh, prepared = _timed(lambda: prepare(spec(root, "cache"), CropSpec()))
+    t_same = min(_timed(lambda: prepare(spec(root, "cache"), CropSpec()))[0] for _ in range(3))
+    # one label file edited: its first box one pixel narrower
+    changed = frames // 2
+    label = root / "training" / "label_2" / f"{changed:06d}.txt"
+    lines = label.read_text().splitlines()
+    fields = lines[0].split()
+    fields[6] = f"{float(fields[6]) - 1:.2f}"
+    label.unlink()
+    label.write_text("\n".join([" ".join(fields)] + lines[1:]) + "\n")
+    t_changed, rebuilt = _timed(lambda: prepare(spec(root, "cache"), CropSpec()))
+    assert rebuilt.frames_processed == [f"{changed:06d}"], rebuilt.frames_processed
+    # the reference: the changed frame's chunk prepared alone, from scratch
+    first = changed - changed % CHUNK_FRAMES
+    chunk_root = tmp / "chunk"
+    for part in PARTS:
+        (chunk_root / "training" / part).mkdir(parents=True)
+        for i in range(first, min(first + CHUNK_FRAMES, frames)):
+            name = f"{i:06d}{PARTS[part]}"
+            (chunk_root / "training" / part / name).symlink_to(
+                (root / "training" / part / name).resolve())
+    t_chunk, _ = _timed(lambda: prepare(spec(chunk_root, "chunk-cache"), CropSpec()))
+    return {"frames": frames, "workers": workers, "objects": prepared.summary["objects"]["total"],
+            "fresh_s": t_fresh, "no_change_s": t_same, "no_change_fraction": t_same / t_fresh,
+            "one_changed_s": t_changed, "chunk_frames": CHUNK_FRAMES, "chunk_alone_s": t_chunk,
+            "one_changed_over_chunk": t_changed / t_chunk}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=500)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
+    ap.add_argument("--reuse", action="store_true",
+                    help="time the cache's re-runs (no change, one changed file) instead")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.reuse:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = reuse_figures(args.source, Path(tmp), args.frames, args.workers)
+        print(f"frames {args.frames}, workers {args.workers}, objects {result['objects']}\n"
+              f"fresh prepare        {result['fresh_s']:8.3f} s\n"
+              f"no-change re-run     {result['no_change_s']:8.3f} s = "
+              f"{100 * result['no_change_fraction']:.2f} % of fresh (target <= 5 %)\n"
+              f"one label changed    {result['one_changed_s']:8.3f} s\n"
+              f"its chunk alone      {result['chunk_alone_s']:8.3f} s ({CHUNK_FRAMES} frames)\n"
+              f"changed / chunk      {result['one_changed_over_chunk']:8.2f} x (target <= 2)")
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=2))
+        return result
     with tempfile.TemporaryDirectory() as tmp:
         root = repeated_root(args.source, Path(tmp) / "kitti", args.frames)
         ids = [f"{i:06d}" for i in range(args.frames)]

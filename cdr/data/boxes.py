@@ -19,6 +19,10 @@ OVERSHOOT_PX = 1.0
 #: ceil(x - EPS): float noise such as 614.0000000001 must not round up to 615
 CEIL_EPS = 1e-6
 
+#: the numeric fields of a KITTI label line, after the type
+LABEL_FIELDS = ("truncated", "occluded", "alpha", "left", "top", "right", "bottom", "height",
+                "width", "length", "x", "y", "z", "rotation_y", "score")
+
 COCO_NAMES = {0: "person", 1: "bicycle", 2: "car", 3: "motorcycle", 5: "bus", 6: "train",
               7: "truck"}
 
@@ -86,6 +90,14 @@ def _label_object(fields: list[str], path, n: int) -> LabelObject:
         v = [float(x) for x in fields[1:]]
     except ValueError:
         raise DataError(path, f"line {n} has a non-numeric field", "bad_label") from None
+    # the box corners (fields 4-7) are checked with the box (box_not_finite)
+    for i in (0, 1, 2, *range(7, len(v))):
+        if not math.isfinite(v[i]):
+            raise DataError(path, f"line {n}: {LABEL_FIELDS[i]} is {fields[i + 1]!r}, not a "
+                            "finite number", "bad_label")
+    if v[1] != int(v[1]):
+        raise DataError(path, f"line {n}: occluded is {fields[2]!r}, not an integer",
+                        "bad_label")
     return LabelObject(
         type=fields[0], truncated=v[0], occluded=int(v[1]), alpha=v[2],
         box=(v[3], v[4], v[5], v[6]), dimensions=(v[7], v[8], v[9]),
@@ -97,11 +109,16 @@ def integer_box(x1: float, y1: float, x2: float, y2: float, width: int, height: 
                 ) -> tuple[int, int, int, int]:
     """Ceil the four corners (PAPER.md step 1) and clip them to the image.
 
-    Raises BoxDropped when a corner lies more than OVERSHOOT_PX outside the image or the
-    rounded box has no area."""
+    Raises BoxDropped when a corner is not finite, the box is inverted (x2 < x1 or y2 < y1),
+    a corner lies more than OVERSHOOT_PX outside the image, or the rounded box has no
+    area."""
     coords = (x1, y1, x2, y2)
     if not all(math.isfinite(c) for c in coords):
         raise BoxDropped("box_not_finite", f"box {coords} has a non-finite corner")
+    if x2 < x1 or y2 < y1:
+        axes = " and ".join(a for a, bad in (("x2 < x1", x2 < x1), ("y2 < y1", y2 < y1)) if bad)
+        raise BoxDropped("box_inverted", f"box ({x1:.2f}, {y1:.2f}, {x2:.2f}, {y2:.2f}) is "
+                         f"inverted ({axes})")
     if (x1 < -OVERSHOOT_PX or y1 < -OVERSHOOT_PX or x2 > width + OVERSHOOT_PX
             or y2 > height + OVERSHOOT_PX):
         raise BoxDropped("box_outside_image",
@@ -159,6 +176,10 @@ def detection_boxes(path: str | os.PathLike, width: int, height: int, on_drop,
             cx, cy, w, h, conf = (float(x) for x in fields[1:])
         except ValueError:
             on_drop("bad_detection", f"{path}: line {n} has a non-numeric field")
+            continue
+        if not 0.0 <= conf <= 1.0:  # NaN fails too
+            on_drop("bad_detection", f"{path}: line {n}: confidence {fields[5]} is not a "
+                    "number in [0, 1]")
             continue
         cls = COCO_TO_CLASS.get(coco)
         if cls is None:

@@ -45,6 +45,12 @@ class Frame:
     def fy(self) -> float:
         return float(self.P[1, 1])
 
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """(cx, cy) in pixels: P[0, 2], P[1, 2] of the rectified projection (its last row is
+        (0, 0, 1, t))."""
+        return float(self.P[0, 2]), float(self.P[1, 2])
+
     def velo_to_image(self) -> np.ndarray:
         """3x4 matrix taking homogeneous velodyne points to image coordinates:
         P · R0 · T_velo->cam (Monodepth2's P_velo2im)."""

@@ -51,6 +51,8 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
     if not path.is_file():
         raise DataError(path, "velodyne file is missing", "missing_velodyne")
     size = path.stat().st_size
+    if size == 0:
+        raise DataError(path, "velodyne file is empty (0 bytes)", "empty_velodyne")
     if size % 16:
         raise DataError(
             path, f"size {size} bytes is not a multiple of 16 (float32 x, y, z, r records)",
@@ -98,7 +100,21 @@ def calib_matrix(calib: dict, key: str, shape: tuple[int, int], path: str | os.P
     if isinstance(value, str) or value.size != size:
         got = "text" if isinstance(value, str) else f"{value.size} numbers"
         raise DataError(path, f"{key} must have {size} numbers, got {got}", "bad_calib")
+    if not np.isfinite(value).all():
+        bad = value[~np.isfinite(value)][0]
+        raise DataError(path, f"{key} has a non-finite value ({bad})", "bad_calib")
     return value.reshape(shape)
+
+
+def projection_matrix(calib: dict, key: str, path: str | os.PathLike) -> np.ndarray:
+    """The 3x4 camera projection `calib[key]`, with positive focal lengths P[0,0] (fx) and
+    P[1,1] (fy): a zero or negative focal would turn every distance into nonsense."""
+    P = calib_matrix(calib, key, (3, 4), path)
+    for name, value in (("fx", P[0, 0]), ("fy", P[1, 1])):
+        if not value > 0:
+            raise DataError(path, f"{key} focal length {name} = {float(value)} is not "
+                            "positive", "bad_calib")
+    return P
 
 
 # ----------------------------------------------------------------------------------------------
@@ -150,6 +166,20 @@ def stable_hash(obj, length: int = 16) -> str:
     """A short hex digest of a JSON-serialisable object (sorted keys): cache keys."""
     blob = json.dumps(obj, sort_keys=True, default=_json_default).encode()
     return hashlib.sha256(blob).hexdigest()[:length]
+
+
+def file_identity(path: str | os.PathLike, content: bool = False) -> tuple | str | None:
+    """What a cache remembers of an input file to notice that it changed: its content hash
+    (`content=True`, for small text files) or its name, size and modification time in
+    nanoseconds (one stat call, for images and scans); None when the file is missing."""
+    path = Path(path)
+    try:
+        if content:
+            return file_hash(path)
+        st = path.stat()
+    except OSError:
+        return None
+    return path.name, st.st_size, st.st_mtime_ns
 
 
 def file_hash(path: str | os.PathLike, length: int = 16) -> str:

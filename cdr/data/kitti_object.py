@@ -8,7 +8,13 @@ import os
 from pathlib import Path
 
 from cdr.data.frame import Frame
-from cdr.data.io import IMAGE_SUFFIXES, DataError, calib_matrix, read_key_value_file
+from cdr.data.io import (
+    IMAGE_SUFFIXES,
+    DataError,
+    calib_matrix,
+    projection_matrix,
+    read_key_value_file,
+)
 
 LAYOUT_FOLDER = "training"
 
@@ -42,8 +48,17 @@ def list_frame_ids(root: str | os.PathLike) -> list[str]:
 def read_object_calib(path: Path):
     """P2, R0_rect and Tr_velo_to_cam of an object-split calibration file."""
     calib = read_key_value_file(path)
-    return (calib_matrix(calib, "P2", (3, 4), path), calib_matrix(calib, "R0_rect", (3, 3), path),
+    return (projection_matrix(calib, "P2", path), calib_matrix(calib, "R0_rect", (3, 3), path),
             calib_matrix(calib, "Tr_velo_to_cam", (3, 4), path))
+
+
+def object_frame_files(root: str | os.PathLike, frame_id: str) -> dict:
+    """The files an object-split frame is made of: image, velodyne, calib, label."""
+    base = split_root(root)
+    return {"image": image_path_for(base / "image_2", frame_id),
+            "velodyne": base / "velodyne" / f"{frame_id}.bin",
+            "calib": [base / "calib" / f"{frame_id}.txt"],
+            "label": base / "label_2" / f"{frame_id}.txt"}
 
 
 def object_frame(root: str | os.PathLike, frame_id: str, source_split: str = "pool",
@@ -51,13 +66,11 @@ def object_frame(root: str | os.PathLike, frame_id: str, source_split: str = "po
     """The frame record of one object-split frame (reads its calibration).
 
     The image size is the decoded image's own (`image_size=None`)."""
-    base = split_root(root)
-    calib_path = base / "calib" / f"{frame_id}.txt"
+    files = object_frame_files(root, frame_id)
+    calib_path = files["calib"][0]
     P, R0, velo_to_cam = read_object_calib(calib_path)
     return Frame(
-        frame_key=frame_id, frame=frame_id, drive="",
-        image_path=image_path_for(base / "image_2", frame_id),
-        velodyne_path=base / "velodyne" / f"{frame_id}.bin",
-        calib_path=calib_path, P=P, R0=R0, velo_to_cam=velo_to_cam, image_size=None,
-        label_path=base / "label_2" / f"{frame_id}.txt",
+        frame_key=frame_id, frame=frame_id, drive="", image_path=files["image"],
+        velodyne_path=files["velodyne"], calib_path=calib_path, P=P, R0=R0,
+        velo_to_cam=velo_to_cam, image_size=None, label_path=files["label"],
         source_split=source_split, split=split)

@@ -12,20 +12,33 @@ from pathlib import Path
 import numpy as np
 
 from cdr.data.frame import Frame
-from cdr.data.io import DataError, calib_matrix, read_key_value_file
+from cdr.data.io import (
+    DataError,
+    calib_matrix,
+    file_identity,
+    projection_matrix,
+    read_key_value_file,
+)
 from cdr.data.kitti_object import image_path_for
 
 FRAME_DIGITS = 10
 
 
-@lru_cache(maxsize=64)
+CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt")
+
+
 def read_raw_calib(date_dir: str):
-    """(P_rect_02, R_rect_00, velo_to_cam 3x4, (W, H) from S_rect_02) of one day."""
-    cam_path = Path(date_dir) / "calib_cam_to_cam.txt"
-    velo_path = Path(date_dir) / "calib_velo_to_cam.txt"
+    """(P_rect_02, R_rect_00, velo_to_cam 3x4, (W, H) from S_rect_02) of one day; read once
+    per process, and again when either file changes (a repaired calibration is seen)."""
+    return _read_raw_calib(date_dir, *(file_identity(Path(date_dir) / n) for n in CALIB_FILES))
+
+
+@lru_cache(maxsize=64)
+def _read_raw_calib(date_dir: str, *identities):
+    cam_path, velo_path = (Path(date_dir) / name for name in CALIB_FILES)
     cam = read_key_value_file(cam_path)
     velo = read_key_value_file(velo_path)
-    P = calib_matrix(cam, "P_rect_02", (3, 4), cam_path)
+    P = projection_matrix(cam, "P_rect_02", cam_path)
     R0 = calib_matrix(cam, "R_rect_00", (3, 3), cam_path)
     size = calib_matrix(cam, "S_rect_02", (1, 2), cam_path)[0]
     R = calib_matrix(velo, "R", (3, 3), velo_path)
@@ -37,6 +50,14 @@ def raw_frame_key(date: str, drive: str, frame: str) -> str:
     return f"{date}/{drive}/{frame}"
 
 
+def raw_frame_files(root: str | os.PathLike, date: str, drive: str, frame: str) -> dict:
+    """The files a raw frame is made of: image, velodyne, calib (the day's two files)."""
+    drive_dir = Path(root) / date / drive
+    return {"image": image_path_for(drive_dir / "image_02" / "data", frame),
+            "velodyne": drive_dir / "velodyne_points" / "data" / f"{frame}.bin",
+            "calib": [Path(root) / date / name for name in CALIB_FILES]}
+
+
 def raw_frame(root: str | os.PathLike, date: str, drive: str, frame: str,
               source_split: str = "pool", split: str = "all") -> Frame:
     root = Path(root)
@@ -44,11 +65,11 @@ def raw_frame(root: str | os.PathLike, date: str, drive: str, frame: str,
     if not drive_dir.is_dir():
         raise DataError(drive_dir, "drive folder is missing", "missing_frame")
     P, R0, velo_to_cam, size = read_raw_calib(str(root / date))
+    files = raw_frame_files(root, date, drive, frame)
     return Frame(
         frame_key=raw_frame_key(date, drive, frame), frame=frame, drive=drive,
-        image_path=image_path_for(drive_dir / "image_02" / "data", frame),
-        velodyne_path=drive_dir / "velodyne_points" / "data" / f"{frame}.bin",
-        calib_path=root / date / "calib_cam_to_cam.txt", P=P, R0=R0, velo_to_cam=velo_to_cam,
+        image_path=files["image"], velodyne_path=files["velodyne"],
+        calib_path=files["calib"][0], P=P, R0=R0, velo_to_cam=velo_to_cam,
         image_size=size, label_path=None, source_split=source_split, split=split)
 
 

@@ -15,9 +15,16 @@ from cdr.data.kitti_object import (
     image_path_for,
     list_frame_ids,
     object_frame,
+    object_frame_files,
     split_root,
 )
-from cdr.data.kitti_raw import FRAME_DIGITS, list_raw_frames, raw_frame, raw_frame_key
+from cdr.data.kitti_raw import (
+    FRAME_DIGITS,
+    list_raw_frames,
+    raw_frame,
+    raw_frame_files,
+    raw_frame_key,
+)
 
 LAYOUTS = ("kitti_object", "kitti_raw")
 
@@ -42,6 +49,14 @@ def load_frame(ref: FrameRef):
         return object_frame(ref.root, ref.frame_key, ref.source_split, ref.split)
     date, drive, frame = ref.parts
     return raw_frame(ref.root, date, drive, frame, ref.source_split, ref.split)
+
+
+def frame_files(ref: FrameRef) -> dict:
+    """The paths a frame is read from, without reading them: "image", "velodyne", "calib"
+    (a list) and, for the object layout, "label"."""
+    if ref.layout == "kitti_object":
+        return object_frame_files(ref.root, ref.frame_key)
+    return raw_frame_files(ref.root, *ref.parts)
 
 
 def _list_name(path: Path) -> str:

@@ -42,6 +42,12 @@ class LidarPixels:
         return self.value[inside]
 
 
+def non_finite_points(points: np.ndarray) -> np.ndarray:
+    """Indices of the scan's points with a NaN or infinite x, y or z (reflectance is not
+    used). The projection would drop them silently; preparation drops them with a count."""
+    return np.flatnonzero(~np.isfinite(points[:, :3]).all(axis=1))
+
+
 def lidar_pixels(points: np.ndarray, velo_to_image: np.ndarray, width: int, height: int,
                  value: str = "velodyne_x") -> LidarPixels:
     """Project a velodyne scan into the image, as Monodepth2's `generate_depth_map`:

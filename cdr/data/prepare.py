@@ -4,7 +4,13 @@
 spread over worker processes in chunks; each finished chunk is saved atomically under the
 cache folder, so an interrupted run resumes where it stopped and ends with the same bytes as
 an uninterrupted one. The table and crops are built once per cache key under a file lock:
-parallel jobs wait for the first and reuse its files."""
+parallel jobs wait for the first and reuse its files.
+
+The table's key covers the settings and every frame's inputs: its role and the identity of
+each file it is read from (size and modification time of images, scans and Monodepth2
+outputs; the content hash of the small text files: calibration, labels, detections). A
+changed, added or removed file gives a new key; the new table is assembled from the saved
+results of the unchanged frames, and only the frames whose inputs changed are read again."""
 
 from __future__ import annotations
 
@@ -13,7 +19,6 @@ import logging
 import multiprocessing as mp
 import os
 import pickle
-import shutil
 import sys
 from collections import Counter
 from collections.abc import Callable
@@ -38,6 +43,7 @@ from cdr.data.io import (
     atomic_write_json,
     atomic_write_text,
     file_hash,
+    file_identity,
     read_image_rgb,
     read_velodyne,
     stable_hash,
@@ -50,13 +56,15 @@ from cdr.data.lidar import (
     band_mean,
     box_distance,
     lidar_pixels,
+    non_finite_points,
 )
 from cdr.data.table import read_table, write_table
 
 log = logging.getLogger(__name__)
 
-#: bumped when the table's content rules change, so old caches are rebuilt
-TABLE_CODE_VERSION = 1
+#: bumped when the table's content rules change, so old caches are rebuilt (2: frames keyed
+#: by their files, non-finite LIDAR points and bad calibrations reported)
+TABLE_CODE_VERSION = 2
 #: frames per resumable chunk
 CHUNK_FRAMES = 64
 
@@ -104,8 +112,9 @@ class DataSpec:
         if self.num_workers < 0:
             raise ValueError(f"num_workers: must be >= 0, got {self.num_workers}")
 
-    def table_key(self, frame_keys: list[str]) -> str:
-        """Hash of every input of the table: settings, list contents, the frames found."""
+    def settings_key(self) -> str:
+        """Hash of the settings a frame's result depends on, and of the split lists' contents
+        (the frames and their files are keyed per frame: `frame_inputs`)."""
         lists = {kind: [(str(p), file_hash(p) if Path(p).is_file() else None) for p in paths]
                  for kind, paths in (("pool", self.pool_lists), ("test", self.test_lists))}
         return stable_hash({
@@ -113,7 +122,7 @@ class DataSpec:
             "detections": _resolved(self.detections), "disparities": _resolved(self.disparities),
             "conf_threshold": self.conf_threshold, "lists": lists,
             "depth": [self.depth_value, self.max_depth, self.min_depth, self.margin],
-            "frames": frame_keys, "version": TABLE_CODE_VERSION})
+            "version": TABLE_CODE_VERSION})
 
 
 def _resolved(folder: str | None) -> str | None:
@@ -132,25 +141,76 @@ class FrameResult:
     drops: list[tuple[str, str]] = field(default_factory=list)
     #: the frame was left out: (reason, message)
     error: tuple[str, str] | None = None
+    #: problems that leave the frame in: (reason, message)
+    warnings: list[tuple[str, str]] = field(default_factory=list)
     n_lidar_in_image: int = 0
+    #: LIDAR points dropped for a NaN or infinite coordinate
+    lidar_not_finite: int = 0
     baseline_invalid: int = 0
 
 
-def _side_file(frame: Frame, folder: str | None, suffix: str) -> Path | None:
+def _side_file(image_path: Path, frame_key: str, folder: str | None, suffix: str
+               ) -> Path | None:
     """A per-frame file in a tree that mirrors the frame keys, or beside the image."""
     if not folder:
         return None
     if folder == "beside":
-        return frame.image_path.with_name(frame.frame + suffix)
-    return Path(folder) / f"{frame.frame_key}{suffix}"
+        return image_path.with_name(image_path.stem + suffix)
+    return Path(folder) / f"{frame_key}{suffix}"
 
 
-def _disparity_file(frame: Frame, folder: str | None) -> Path | None:
+def _disparity_file(image_path: Path, frame_key: str, folder: str | None) -> Path | None:
     for suffix in ("_disp.npy", "_depth.npy"):
-        path = _side_file(frame, folder, suffix)
+        path = _side_file(image_path, frame_key, folder, suffix)
         if path is not None and path.is_file():
             return path
     return None
+
+
+def frame_inputs(spec: DataSpec, ref: layouts.FrameRef, text_hashes: dict) -> dict:
+    """What a frame's result depends on besides the settings: its role and the identity of
+    every file `process_frame` reads (None for a missing one, so adding it is a change too).
+    Stat calls, and a hash of each small text file (`text_hashes` keeps those of files
+    shared by frames, e.g. a raw drive day's calibration)."""
+
+    def text(path: Path | None):
+        if path is None:
+            return None
+        if path not in text_hashes:
+            text_hashes[path] = file_identity(path, content=True)
+        return text_hashes[path]
+
+    files = layouts.frame_files(ref)
+    image = files["image"]
+    identity = {"image": file_identity(image), "velodyne": file_identity(files["velodyne"]),
+                "calib": [text(p) for p in files["calib"]]}
+    if spec.boxes == "labels":
+        identity["label"] = text(files.get("label"))
+    else:
+        identity["detections"] = text(_side_file(image, ref.frame_key, spec.detections, ".txt"))
+    if spec.disparities:
+        disparity = _disparity_file(image, ref.frame_key, spec.disparities)
+        identity["disparity"] = file_identity(disparity) if disparity else None
+    return {"frame": [ref.frame_key, ref.source_split, ref.split], "files": identity}
+
+
+def check_image_fits_calibration(frame: Frame, width: int, height: int) -> None:
+    """DataError when the decoded image cannot be the one the calibration describes.
+
+    The raw layout's calibration states the size (S_rect_02): it must match exactly. In any
+    layout the principal point must lie in the middle half of the image along each axis,
+    |cx - W/2| <= W/4 and |cy - H/2| <= H/4: real cameras put it within a few per cent of the
+    centre (KITTI: under 4 %, cropped frames included), while an image of another size or
+    camera (a 640x480 image with KITTI's cx = 609.6) puts it far off or outside."""
+    if frame.image_size is not None and frame.image_size != (width, height):
+        raise DataError(frame.image_path, f"image is {width}x{height}, calibration says "
+                        f"{frame.image_size[0]}x{frame.image_size[1]}", "size_mismatch")
+    cx, cy = frame.principal_point
+    if abs(cx - width / 2) > width / 4 or abs(cy - height / 2) > height / 4:
+        raise DataError(frame.image_path, f"image is {width}x{height} but the principal point "
+                        f"({cx:.1f}, {cy:.1f}) of {frame.calib_path} is not in its middle half "
+                        "(|cx - W/2| <= W/4, |cy - H/2| <= H/4): image and calibration do not "
+                        "belong together", "size_mismatch")
 
 
 def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> FrameResult:
@@ -161,10 +221,9 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
         frame = layouts.load_frame(ref)
         image = read_image_rgb(frame.image_path)
         height, width = image.shape[:2]
-        if frame.image_size is not None and frame.image_size != (width, height):
-            raise DataError(frame.image_path, f"image is {width}x{height}, calibration says "
-                            f"{frame.image_size[0]}x{frame.image_size[1]}", "size_mismatch")
-        points = read_velodyne(frame.velodyne_path)
+        check_image_fits_calibration(frame, width, height)
+        points = _finite_points(read_velodyne(frame.velodyne_path), frame.velodyne_path,
+                                result)
 
         def on_drop(reason, message):
             result.drops.append((reason, message))
@@ -176,7 +235,7 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
             boxes = label_boxes(read_labels(frame.label_path, on_drop), width, height,
                                 frame.label_path, on_drop)
         else:
-            det_path = _side_file(frame, spec.detections, ".txt")
+            det_path = _side_file(frame.image_path, frame.frame_key, spec.detections, ".txt")
             if det_path.is_file():
                 boxes = detection_boxes(det_path, width, height, on_drop, spec.conf_threshold)
             else:  # YOLO writes no file for a frame without detections
@@ -185,7 +244,7 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
         lidar = lidar_pixels(points, frame.velo_to_image(), width, height, spec.depth_value)
         result.n_lidar_in_image = int((lidar.value > 0).sum())
         base = None
-        disp_path = _disparity_file(frame, spec.disparities)
+        disp_path = _disparity_file(frame.image_path, frame.frame_key, spec.disparities)
         if disp_path is not None:
             base = baseline_depth(disp_path, width, height)
             result.baseline_invalid = base.n_invalid
@@ -216,6 +275,23 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
         result.rows, result.crops = [], None
         result.error = (err.reason, str(err))
     return result
+
+
+def _finite_points(points: np.ndarray, path: Path, result: FrameResult) -> np.ndarray:
+    """The scan without its points with a NaN or infinite coordinate, which are counted and
+    listed as a problem; a scan without a finite point leaves the frame out."""
+    bad = non_finite_points(points)
+    if bad.size == 0:
+        return points
+    first = ", ".join(f"{v:g}" for v in points[bad[0], :3])
+    if bad.size == len(points):
+        raise DataError(path, f"all {len(points)} points have a NaN or infinite coordinate "
+                        f"(first: ({first}))", "corrupt_velodyne")
+    result.lidar_not_finite = int(bad.size)
+    result.warnings.append(("lidar_not_finite", f"{path}: {bad.size} of {len(points)} points "
+                            f"have a NaN or infinite coordinate (first: point {bad[0]}, "
+                            f"({first})); dropped"))
+    return np.delete(points, bad, axis=0)
 
 
 def crop_image_boxes(image: np.ndarray, boxes: list[tuple[int, int, int, int]], crop: CropSpec
@@ -284,6 +360,10 @@ class Prepared:
     crops_dir: Path
     #: whether this call built the table (False: another run had, and it was reused)
     built: bool = False
+    #: the frames this call read and processed (new or changed inputs; the rest were reused)
+    frames_processed: list[str] = field(default_factory=list)
+    #: the indices of the chunks (CHUNK_FRAMES frames each) this call wrote
+    chunks_written: list[int] = field(default_factory=list)
 
     def crops_path(self, source_split: str) -> Path:
         return self.crops_dir / f"crops_{source_split}.npy"
@@ -300,53 +380,103 @@ def crop_key(table_path: Path, crop: CropSpec) -> str:
 
 
 def prepare(spec: DataSpec, crop: CropSpec) -> Prepared:
-    """Build (or reuse) the object table and the crop cache of `spec` and `crop`."""
+    """Build (or reuse) the object table and the crop cache of `spec` and `crop`.
+
+    With `spec.strict`, any problem stops it with a DataError, the problems a reused table
+    recorded when it was built included."""
     refs, list_report = layouts.list_frames(spec)
-    key = spec.table_key([r.frame_key for r in refs])
-    table_dir = Path(spec.cache_dir) / spec.name / f"table-{key}"
+    settings = spec.settings_key()
+    text_hashes: dict = {}
+    inputs = [frame_inputs(spec, ref, text_hashes) for ref in refs]
+    key = stable_hash({"settings": settings, "frames": inputs, "lists": list_report})
+    data_dir = Path(spec.cache_dir) / spec.name
+    table_dir = data_dir / f"table-{key}"
     table_dir.mkdir(parents=True, exist_ok=True)
-    with FileLock(str(table_dir / ".lock")):
+    # one lock per settings: the tables of one settings share the saved frame results
+    with FileLock(str(data_dir / f".lock-{settings}")):
         table_path = table_dir / "objects.csv"
         built = not table_path.exists()
+        processed, written = [], []
         if built:
-            _build_table(spec, crop, refs, list_report, table_dir)
-        else:
-            log.info("reusing object table %s", table_path)
+            parts_dir = data_dir / f"parts-{settings}-{stable_hash(crop.as_dict())}"
+            processed, written = _build_table(spec, crop, refs, inputs, list_report, table_dir,
+                                              parts_dir)
         summary = json.loads((table_dir / "summary.json").read_text())
+        if not built:
+            _reused(table_dir, summary, spec.strict)
         crops_dir = table_dir / f"crops-{crop_key(table_path, crop)}"
         if not (crops_dir / "done.json").exists():
             _build_crops(spec, crop, table_path, crops_dir, table_dir)
     return Prepared(root=Path(spec.root), table_dir=table_dir, table_path=table_path,
-                    summary=summary, crop_spec=crop, crops_dir=crops_dir, built=built)
+                    summary=summary, crop_spec=crop, crops_dir=crops_dir, built=built,
+                    frames_processed=processed, chunks_written=written)
 
 
-def _build_table(spec: DataSpec, crop: CropSpec, refs: list, list_report: dict,
-                 table_dir: Path) -> None:
-    parts_dir = table_dir / f"parts-{stable_hash(crop.as_dict())}"
-    parts_dir.mkdir(exist_ok=True)
-    chunks = [refs[i:i + CHUNK_FRAMES] for i in range(0, len(refs), CHUNK_FRAMES)]
-    todo = [i for i in range(len(chunks)) if not (parts_dir / f"{i:05d}.pkl").exists()]
-    if len(todo) < len(chunks):
-        log.info("resuming preparation: %d of %d chunks already done", len(chunks) - len(todo),
-                 len(chunks))
-    todo_refs = [ref for i in todo for ref in chunks[i]]
-    results = _map_frames(_Call(process_frame, spec, crop), todo_refs, spec.num_workers,
-                          f"prepare {spec.name}")
-    for i in todo:
-        part = []
-        for _ in chunks[i]:
-            res = next(results)
+def _reused(table_dir: Path, summary: dict, strict: bool) -> None:
+    """A table built before: its recorded problems stop a strict run, or get one line."""
+    problems = summary["problems"]
+    log.info("reusing object table %s", table_dir / "objects.csv")
+    if not problems:
+        return
+    where = (f"{len(problems)} problem{'s' if len(problems) > 1 else ''} recorded in "
+             f"{table_dir / 'summary.txt'}")
+    if strict:
+        path, problem = problems[0].split(": ", 1) if ": " in problems[0] else ("", problems[0])
+        raise DataError(path, f"{problem} (data.strict=true; {where})", "recorded_problem")
+    log.warning("reused object table has %s", where)
+
+
+def _load_chunk(path: Path) -> dict | None:
+    """A saved chunk {"inputs": [frame input ids], "results": [FrameResult]}, or None when
+    it cannot be read (it is then prepared again)."""
+    try:
+        chunk = pickle.loads(path.read_bytes())
+    except (OSError, EOFError, AttributeError, ValueError, pickle.UnpicklingError) as err:
+        log.warning("%s: unreadable saved chunk (%s); its frames are prepared again", path, err)
+        return None
+    return chunk if isinstance(chunk, dict) and "inputs" in chunk else None
+
+
+def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
+                 list_report: dict, table_dir: Path, parts_dir: Path
+                 ) -> tuple[list[str], list[int]]:
+    """Assemble the table from the saved results of frames whose inputs are unchanged and
+    fresh results of the others; returns (frames processed, chunks written)."""
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    ids = [stable_hash(entry) for entry in inputs]
+    chunks = [range(i, min(i + CHUNK_FRAMES, len(refs))) for i in range(0, len(refs),
+                                                                        CHUNK_FRAMES)]
+    saved = {int(p.stem): chunk for p in sorted(parts_dir.glob("*.pkl"))
+             if p.stem.isdigit() and (chunk := _load_chunk(p)) is not None}
+    known = {i: res for chunk in saved.values() for i, res in zip(chunk["inputs"],
+                                                                  chunk["results"])}
+    todo = [j for j in range(len(refs)) if ids[j] not in known]
+    if len(todo) < len(refs):
+        log.info("preparing %d of %d frames (new, changed or not yet done); reusing the "
+                 "others' saved results", len(todo), len(refs))
+    fresh = _map_frames(_Call(process_frame, spec, crop), [refs[j] for j in todo],
+                        spec.num_workers, f"prepare {spec.name}")
+    results, written = [], []
+    for i, chunk in enumerate(chunks):
+        chunk_ids = [ids[j] for j in chunk]
+        if i in saved and saved[i]["inputs"] == chunk_ids:
+            part = saved[i]["results"]
+        else:
+            part = [known[k] if k in known else next(fresh) for k in chunk_ids]
+            with atomic_path(parts_dir / f"{i:05d}.pkl") as tmp:
+                tmp.write_bytes(pickle.dumps({"inputs": chunk_ids, "results": part},
+                                             protocol=4))
+            written.append(i)
+        for res in part:
             _report(res, spec.strict)
-            part.append(res)
-        with atomic_path(parts_dir / f"{i:05d}.pkl") as tmp:
-            tmp.write_bytes(pickle.dumps(part, protocol=4))
-    results = [r for i in range(len(chunks))
-               for r in pickle.loads((parts_dir / f"{i:05d}.pkl").read_bytes())]
+        results += part
+    for i in saved:
+        if i >= len(chunks):  # frames removed: the chunk no longer exists
+            (parts_dir / f"{i:05d}.pkl").unlink(missing_ok=True)
     rows, crops_by_split = [], {"pool": [], "test": []}
     for res in results:
         for row, crop_arr in zip(res.rows, res.crops if res.crops is not None else []):
-            row["object_id"] = len(rows)
-            rows.append(row)
+            rows.append({**row, "object_id": len(rows)})
             crops_by_split[row["source_split"]].append(crop_arr)
     summary = _summary(spec, crop, refs, list_report, results, rows)
     # the crops of this pass are written first; the table's rename is the commit point
@@ -357,8 +487,8 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, list_report: dict,
     atomic_write_json(table_dir / "summary.json", summary)
     atomic_write_text(table_dir / "summary.txt", format_summary(summary))
     os.replace(table_tmp, table_dir / "objects.csv")
-    shutil.rmtree(parts_dir)
     print(format_summary(summary), file=sys.stderr)
+    return [refs[j].frame_key for j in todo], written
 
 
 def _write_crops(crops_dir: Path, crop: CropSpec, crops_by_split: dict) -> None:
@@ -402,10 +532,14 @@ def _crop_item(root: str, crop: CropSpec, item) -> np.ndarray:
 # Reporting
 
 
+def _problems(res: FrameResult) -> list[tuple[str, str]]:
+    """(reason, message) of every problem of a frame, in the order they are listed."""
+    problems = ([res.error] if res.error else []) + res.warnings
+    return problems + [d for d in res.drops if d[0] not in SILENT_REASONS]
+
+
 def _report(res: FrameResult, strict: bool) -> None:
-    problems = [res.error] if res.error else []
-    problems += [d for d in res.drops if d[0] not in SILENT_REASONS]
-    for reason, message in problems:
+    for reason, message in _problems(res):
         if strict:
             raise DataError(message.split(": ", 1)[0], message.split(": ", 1)[-1], reason)
         log.warning("%s", message)
@@ -417,8 +551,8 @@ def _summary(spec: DataSpec, crop: CropSpec, refs, list_report: dict, results, r
         per_class[row["source_split"]][CLASS_NAMES[row["cls"]]] += 1
     dropped = Counter(reason for r in results for reason, _ in r.drops)
     frames_left_out = Counter(r.error[0] for r in results if r.error)
-    problems = [r.error[1] for r in results if r.error]
-    problems += [m for r in results for reason, m in r.drops if reason not in SILENT_REASONS]
+    problems = [message for r in results for _, message in _problems(r)]
+    lidar_dropped = sum(r.lidar_not_finite for r in results)
     lidar = [r.n_lidar_in_image for r in results if not r.error]
     return {
         "data": asdict(spec), "crop": crop.as_dict(),
@@ -429,6 +563,7 @@ def _summary(spec: DataSpec, crop: CropSpec, refs, list_report: dict, results, r
                                   for s in per_class},
                     "with_baseline": int(sum(np.isfinite(r["baseline"]) for r in rows))},
         "dropped_objects": dict(sorted(dropped.items())),
+        "dropped_lidar_points": {"not_finite": lidar_dropped} if lidar_dropped else {},
         "lidar_values_in_image": {"mean": float(np.mean(lidar)) if lidar else 0.0,
                                   "min": int(min(lidar, default=0)),
                                   "max": int(max(lidar, default=0))},
@@ -453,6 +588,9 @@ def format_summary(summary: dict) -> str:
     if summary["dropped_objects"]:
         lines.append("  objects dropped: " + ", ".join(
             f"{k} {v}" for k, v in summary["dropped_objects"].items()))
+    if summary["dropped_lidar_points"]:
+        lines.append("  LIDAR points dropped: " + ", ".join(
+            f"{k} {v}" for k, v in summary["dropped_lidar_points"].items()))
     if summary["baseline_invalid_values"]:
         lines.append(f"  invalid Monodepth2 values (not averaged): "
                      f"{summary['baseline_invalid_values']}")
