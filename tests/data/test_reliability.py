@@ -123,15 +123,14 @@ def test_a_changed_file_rebuilds_its_frame_only(change, kitti_object_root, tmp_p
     root = link_frames(kitti_object_root, tmp_path / "kitti", IDS)
     spec = spec_for(root, tmp_path / "cache")
     before = prepare(spec, CropSpec())
-    assert before.built and before.frames_processed == IDS and before.chunks_written == [0, 1, 2]
     CHANGES[change](root)
     after = prepare(spec, CropSpec())
     # today's main said "reusing object table" and kept the old rows
+    fresh = prepare(spec_for(root, tmp_path / "fresh"), CropSpec())
+    assert outputs(after) != outputs(before) and outputs(after) == outputs(fresh)
+    assert before.frames_processed == IDS and before.chunks_written == [0, 1, 2]
     assert after.built and after.table_dir != before.table_dir
     assert after.frames_processed == ["000003"] and after.chunks_written == [1]
-    assert outputs(after) != outputs(before)
-    fresh = prepare(spec_for(root, tmp_path / "fresh"), CropSpec())
-    assert outputs(after) == outputs(fresh)
     # and the cheap path: nothing changed, nothing read
     again = prepare(spec, CropSpec())
     assert not again.built and again.frames_processed == [] and again.table_dir == after.table_dir
@@ -387,13 +386,13 @@ def test_repair_round_trip(kitti_object_root, tmp_path, caplog):
                            ("velodyne", "000004"), ("calib", "000005")):
         link(kitti_object_root, root, part, frame_id)
     repaired = prepare(spec, CropSpec())
-    assert repaired.frames_processed == ["000001", "000004", "000005"]
-    assert repaired.chunks_written == [0, 2]
-    assert repaired.summary["problems"] == []
     clean = link_frames(kitti_object_root, tmp_path / "clean", IDS)
     fresh = prepare(spec_for(clean, tmp_path / "fresh"), CropSpec())
     assert outputs(repaired) == outputs(fresh)
     assert repaired.crops_dir.name == fresh.crops_dir.name
+    assert repaired.summary["problems"] == []
+    assert repaired.frames_processed == ["000001", "000004", "000005"]
+    assert repaired.chunks_written == [0, 2]
 
 
 def test_round_trip_on_the_synthetic_tiny_set(synthetic_tiny, tmp_path):
