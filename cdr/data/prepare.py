@@ -441,15 +441,20 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
                  list_report: dict, table_dir: Path, parts_dir: Path
                  ) -> tuple[list[str], list[int]]:
     """Assemble the table from the saved results of frames whose inputs are unchanged and
-    fresh results of the others; returns (frames processed, chunks written)."""
+    fresh results of the others; returns (frames processed, chunks written).
+
+    Chunk i is saved as `{i:05d}.pkl`; the version it replaced is kept as
+    `{i:05d}.previous.pkl`, so that after a damaged file is repaired (its table reused as it
+    was) the next change still finds the healthy results."""
     parts_dir.mkdir(parents=True, exist_ok=True)
     ids = [stable_hash(entry) for entry in inputs]
     chunks = [range(i, min(i + CHUNK_FRAMES, len(refs))) for i in range(0, len(refs),
                                                                         CHUNK_FRAMES)]
-    saved = {int(p.stem): chunk for p in sorted(parts_dir.glob("*.pkl"))
-             if p.stem.isdigit() and (chunk := _load_chunk(p)) is not None}
-    known = {i: res for chunk in saved.values() for i, res in zip(chunk["inputs"],
-                                                                  chunk["results"])}
+    loaded = {p.name: chunk for p in sorted(parts_dir.glob("*.pkl"))
+              if (chunk := _load_chunk(p)) is not None}
+    saved = {int(name[:-4]): chunk for name, chunk in loaded.items() if name[:-4].isdigit()}
+    known = {k: res for chunk in loaded.values() for k, res in zip(chunk["inputs"],
+                                                                   chunk["results"])}
     todo = [j for j in range(len(refs)) if ids[j] not in known]
     if len(todo) < len(refs):
         log.info("preparing %d of %d frames (new, changed or not yet done); reusing the "
@@ -463,6 +468,8 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
             part = saved[i]["results"]
         else:
             part = [known[k] if k in known else next(fresh) for k in chunk_ids]
+            if i in saved:
+                os.replace(parts_dir / f"{i:05d}.pkl", parts_dir / f"{i:05d}.previous.pkl")
             with atomic_path(parts_dir / f"{i:05d}.pkl") as tmp:
                 tmp.write_bytes(pickle.dumps({"inputs": chunk_ids, "results": part},
                                              protocol=4))
@@ -472,7 +479,7 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
         results += part
     for i in saved:
         if i >= len(chunks):  # frames removed: the chunk no longer exists
-            (parts_dir / f"{i:05d}.pkl").unlink(missing_ok=True)
+            (parts_dir / f"{i:05d}.pkl").unlink()
     rows, crops_by_split = [], {"pool": [], "test": []}
     for res in results:
         for row, crop_arr in zip(res.rows, res.crops if res.crops is not None else []):

@@ -196,6 +196,53 @@ def test_crop_cache_and_feature_store_follow_a_rebuilt_table(kitti_object_root, 
     assert store_key(after, net, 1, True, 0) != store_key(before, net, 1, True, 0)
 
 
+def test_raw_day_calibration_and_disparity_changes_are_seen(kitti_raw_root, tmp_path):
+    """The raw layout's shared calibration (read once per process and day) is read again
+    when it changes; a changed Monodepth2 file re-reads its frame only."""
+    date, drive = kitti_raw_root.name, "2011_09_26_drive_0000_sync"
+    raw, det, disp = tmp_path / "raw", tmp_path / "yolo", tmp_path / "md2"
+    (raw / date).mkdir(parents=True)
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+        (raw / date / name).symlink_to(kitti_raw_root / name)
+    for sub in ("image_02/data", "velodyne_points/data"):
+        (raw / date / drive / sub).mkdir(parents=True)
+        for f in (kitti_raw_root / drive / sub).iterdir():
+            (raw / date / drive / sub / f.name).symlink_to(f)
+    frames = sorted(p.stem for p in (raw / date / drive / "image_02" / "data").iterdir())
+    (det / date / drive).mkdir(parents=True)
+    (disp / date / drive).mkdir(parents=True)
+    for frame in frames:
+        (det / date / drive / f"{frame}.txt").write_text("2 0.62 0.62 0.10 0.20 0.93\n")
+        np.save(disp / date / drive / f"{frame}_disp.npy",
+                np.full((1, 1, 320, 1024), 0.25, dtype=np.float32))  # 5.4 / 0.25 = 21.6 m
+    spec = DataSpec(name="raw", root=str(raw), layout="kitti_raw", boxes="detections",
+                    detections=str(det), disparities=str(disp),
+                    cache_dir=str(tmp_path / "cache"), num_workers=0)
+    clean = prepare(spec, CropSpec())
+    assert clean.summary["problems"] == [] and len(clean.load_table()) == len(frames)
+
+    calib = raw / date / "calib_cam_to_cam.txt"
+    edit_text(calib, lambda lines: [ln.replace("P_rect_02: 7.215377e+02", "P_rect_02: 0")
+                                    for ln in lines])
+    damaged = prepare(spec, CropSpec())
+    assert damaged.summary["frames"]["left_out"] == {"bad_calib": len(frames)}
+    assert all(p.startswith(f"{calib}: P_rect_02 focal length fx = 0.0")
+               for p in damaged.summary["problems"])
+
+    calib.unlink()
+    calib.symlink_to(kitti_raw_root / calib.name)
+    repaired = prepare(spec, CropSpec())
+    assert not repaired.built and repaired.table_dir == clean.table_dir
+
+    np.save(disp / date / drive / f"{frames[1]}_disp.npy",
+            np.full((1, 1, 320, 1024), 0.5, dtype=np.float32))  # 10.8 m
+    changed = prepare(spec, CropSpec())
+    assert changed.frames_processed == [f"{date}/{drive}/{frames[1]}"]
+    t = changed.load_table()
+    np.testing.assert_allclose(t["baseline"], [10.8 if f == frames[1] else 21.6
+                                               for f in t["frame"]], rtol=1e-6)
+
+
 # ---- 2. strict on a reused table ------------------------------------------------------------
 
 def test_strict_fails_on_the_problems_of_a_reused_table(kitti_object_root, tmp_path, caplog):
