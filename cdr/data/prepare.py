@@ -450,11 +450,16 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
     ids = [stable_hash(entry) for entry in inputs]
     chunks = [range(i, min(i + CHUNK_FRAMES, len(refs))) for i in range(0, len(refs),
                                                                         CHUNK_FRAMES)]
-    loaded = {p.name: chunk for p in sorted(parts_dir.glob("*.pkl"))
-              if (chunk := _load_chunk(p)) is not None}
-    saved = {int(name[:-4]): chunk for name, chunk in loaded.items() if name[:-4].isdigit()}
-    known = {k: res for chunk in loaded.values() for k, res in zip(chunk["inputs"],
-                                                                   chunk["results"])}
+    saved = {int(p.stem): chunk for p in sorted(parts_dir.glob("*.pkl"))
+             if p.stem.isdigit() and (chunk := _load_chunk(p)) is not None}
+    known = {k: res for chunk in saved.values() for k, res in zip(chunk["inputs"],
+                                                                  chunk["results"])}
+    if any(k not in known for k in ids):  # only then are the replaced versions read
+        wanted = set(ids)
+        for path in sorted(parts_dir.glob("*.previous.pkl")):
+            chunk = _load_chunk(path) or {"inputs": [], "results": []}
+            known.update((k, res) for k, res in zip(chunk["inputs"], chunk["results"])
+                         if k in wanted and k not in known)
     todo = [j for j in range(len(refs)) if ids[j] not in known]
     if len(todo) < len(refs):
         log.info("preparing %d of %d frames (new, changed or not yet done); reusing the "
