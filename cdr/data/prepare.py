@@ -462,8 +462,9 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
                          if k in wanted and k not in known)
     todo = [j for j in range(len(refs)) if ids[j] not in known]
     if len(todo) < len(refs):
-        log.info("preparing %d of %d frames (new, changed or not yet done); reusing the "
-                 "others' saved results", len(todo), len(refs))
+        shown = ", ".join(refs[j].frame_key for j in todo[:5]) + (", ..." if len(todo) > 5 else "")
+        log.info("preparing %d of %d frames (new, changed or not yet done%s); reusing the "
+                 "others' saved results", len(todo), len(refs), f": {shown}" if todo else "")
     fresh = _map_frames(_Call(process_frame, spec, crop), [refs[j] for j in todo],
                         spec.num_workers, f"prepare {spec.name}")
     results, written = [], []
