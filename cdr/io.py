@@ -62,6 +62,20 @@ def stable_hash(obj, length: int = 16) -> str:
     return hashlib.sha256(blob).hexdigest()[:length]
 
 
+def file_identity(path: str | os.PathLike, content: bool = False) -> tuple | str | None:
+    """What a cache remembers of an input file to notice that it changed: its content hash
+    (`content=True`, for small text files) or its name, size and modification time in
+    nanoseconds (one stat call, for images and scans); None when the file is missing."""
+    path = Path(path)
+    try:
+        if content:
+            return file_hash(path)
+        st = path.stat()
+    except OSError:
+        return None
+    return path.name, st.st_size, st.st_mtime_ns
+
+
 def file_hash(path: str | os.PathLike, length: int = 16) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

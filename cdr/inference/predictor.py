@@ -49,7 +49,7 @@ from cdr.data.boxes import (
     integer_box,
 )
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_resized, resize_frames
-from cdr.data.readers import calib_matrix, read_key_value_file
+from cdr.data.readers import projection_matrix, read_key_value_file
 from cdr.errors import DataError
 from cdr.losses import sigma_metres
 from cdr.training.module import resolve_checkpoint
@@ -176,7 +176,7 @@ def read_focal_lengths(path: str | os.PathLike) -> tuple[float, float]:
     calib_cam_to_cam.txt)."""
     calib = read_key_value_file(path)
     key = next((k for k in CALIB_KEYS if k in calib), CALIB_KEYS[0])
-    P = calib_matrix(calib, key, (3, 4), path)
+    P = projection_matrix(calib, key, path)
     return float(P[0, 0]), float(P[1, 1])
 
 
