@@ -6,9 +6,9 @@
                         RandomAdjustSharpness(0.7, p=0.5)])
 
 Each operation is a deterministic function of float (N, 3, H, W) images in [0, 1] and
-explicit per-sample parameters (tensors (N,) or scalars), reproducing torchvision's
-functional op on float tensors (`../shared/golden/augment_torchvision.npz`) and clamping to
-[0, 1] after each step. `draw_augment_params` draws those parameters as the transforms above
+explicit per-sample parameters (tensors (N,) or scalars; other dtypes are refused with a
+TypeError), reproducing torchvision's functional op on float tensors
+(`../shared/golden/augment_torchvision.npz`) and clamping to [0, 1] after each step. `draw_augment_params` draws those parameters as the transforms above
 do; `apply_augment` applies them; `augment_batch` is the entry the DataModule calls, with a
 generator from `augment_generator(seed, epoch, batch)` so every epoch re-draws and a run
 repeats exactly. Cars, validation and test samples are never changed: only rows flagged
@@ -43,6 +43,14 @@ JITTER_OPS = ("brightness", "contrast", "saturation", "hue")
 _LUMA = (0.2989, 0.587, 0.114)
 
 
+def _require_float(img: torch.Tensor, op: str) -> None:
+    """The ops compute in the image's dtype: uint8 would truncate their factors to integers
+    and wrap, so anything but float images in [0, 1] is refused."""
+    if not img.is_floating_point():
+        raise TypeError(f"{op}: needs float images in [0, 1], got {img.dtype} "
+                        "(convert uint8 crops with crops.float() / 255)")
+
+
 def _per_sample(value: torch.Tensor | float, img: torch.Tensor) -> torch.Tensor:
     """A scalar or (N,) parameter as (N, 1, 1, 1) (or a scalar tensor) on img's device."""
     value = torch.as_tensor(value, dtype=img.dtype, device=img.device)
@@ -62,17 +70,20 @@ def rgb_to_grayscale(img: torch.Tensor) -> torch.Tensor:
 
 def adjust_brightness(img: torch.Tensor, factor: torch.Tensor | float) -> torch.Tensor:
     """Blend with black: factor·img, clamped."""
+    _require_float(img, "adjust_brightness")
     return _blend(img, torch.zeros_like(img), _per_sample(factor, img))
 
 
 def adjust_contrast(img: torch.Tensor, factor: torch.Tensor | float) -> torch.Tensor:
     """Blend with the mean of the grayscale image (one value per image)."""
+    _require_float(img, "adjust_contrast")
     mean = rgb_to_grayscale(img).mean(dim=(-3, -2, -1), keepdim=True)
     return _blend(img, mean, _per_sample(factor, img))
 
 
 def adjust_saturation(img: torch.Tensor, factor: torch.Tensor | float) -> torch.Tensor:
     """Blend with the grayscale image."""
+    _require_float(img, "adjust_saturation")
     return _blend(img, rgb_to_grayscale(img), _per_sample(factor, img))
 
 
@@ -117,6 +128,7 @@ def _hsv_to_rgb(hsv: torch.Tensor) -> torch.Tensor:
 
 def adjust_hue(img: torch.Tensor, shift: torch.Tensor | float) -> torch.Tensor:
     """Rotate the hue in HSV by `shift` (a fraction of the circle, in [−0.5, 0.5])."""
+    _require_float(img, "adjust_hue")
     hsv = _rgb_to_hsv(img)
     shift = torch.as_tensor(shift, dtype=img.dtype, device=img.device)
     shift = shift.reshape(-1, 1, 1) if shift.ndim else shift
@@ -129,6 +141,7 @@ def gaussian_blur(img: torch.Tensor, sigma: torch.Tensor | float,
     """Gaussian blur with per-sample σ (the same in x and y), reflect padding, as torchvision's
     `gaussian_blur(img, [k, k], [σ, σ])`: taps exp(−x²/2σ²) at x = −(k−1)/2 … (k−1)/2,
     normalised; applied separably (rows, then columns)."""
+    _require_float(img, "gaussian_blur")
     if kernel_size < 1 or kernel_size % 2 == 0:
         raise ValueError(f"kernel_size must be odd and positive, got {kernel_size}")
     half = kernel_size // 2
@@ -145,6 +158,7 @@ def gaussian_blur(img: torch.Tensor, sigma: torch.Tensor | float,
 def adjust_sharpness(img: torch.Tensor, factor: torch.Tensor | float) -> torch.Tensor:
     """Blend with a smoothed copy ([[1, 1, 1], [1, 5, 1], [1, 1, 1]] / 13 inside, the 1-px
     border kept as it is); factor < 1 softens, > 1 sharpens."""
+    _require_float(img, "adjust_sharpness")
     if img.shape[-1] <= 2 or img.shape[-2] <= 2:
         return img
     kernel = torch.ones(3, 3, dtype=img.dtype, device=img.device)
@@ -217,6 +231,7 @@ def apply_augment(img: torch.Tensor, params: AugmentParams) -> torch.Tensor:
     """Apply one draw: rows with `apply` get ColorJitter in their own order, then the blur,
     then (where `sharpen`) the sharpness adjustment; other rows are returned unchanged.
     img float (N, 3, H, W) in [0, 1]; the input is not modified."""
+    _require_float(img, "apply_augment")
     if len(params) != len(img):
         raise ValueError(f"{len(params)} parameter rows for {len(img)} images")
     out = img.clone()

@@ -34,6 +34,7 @@ if not OmegaConf.has_resolver("cdr_halving_widths"):
 
 PROTOCOLS = ("authors", "clean")
 PROTOCOL_CHOICES = {"padding": ("authors", "clean"), "box_norm": ("nominal", "frame"),
+                    "centre": ("float32", "exact"), "focal": ("fixed", "calib"),
                     "train_mode": ("authors", "eval"), "split": ("authors", "clean"),
                     "oversample": ("random", "copy"), "near_miss": ("authors", "clean"),
                     "weight_counts": ("authors", "clean")}
@@ -71,7 +72,7 @@ def crop_spec(crop: DictConfig) -> CropSpec:
     """`cfg.crop` -> CropSpec."""
     return _build("crop", lambda: CropSpec(
         cfactor=float(crop.cfactor), rfactor=float(crop.rfactor), filter=crop.filter,
-        padding=crop.padding, box_norm=crop.box_norm))
+        padding=crop.padding, box_norm=crop.box_norm, centre=crop.centre))
 
 
 def protocol_spec(protocol: DictConfig):
@@ -102,8 +103,8 @@ def module_kwargs(cfg: DictConfig, class_weights, camera: dict | None = None) ->
         "decoder": cfg.decoder.name, "loss": cfg.loss.name, "widths": list(cfg.model.widths),
         "normalize": bool(cfg.protocol.normalize), "lr": float(cfg.model.lr),
         "save_backbone": cfg.model.save_backbone, "channels_last": bool(cfg.model.channels_last),
-        "protocol": cfg.protocol.name, "beta": float(cfg.beta), "seed": int(cfg.seed),
-        "camera": camera}
+        "focal": cfg.protocol.focal, "protocol": cfg.protocol.name, "beta": float(cfg.beta),
+        "seed": int(cfg.seed), "camera": camera}
 
 
 def validate(cfg: DictConfig) -> None:

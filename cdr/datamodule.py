@@ -74,6 +74,8 @@ class ProtocolSpec:
     oversample: str = "random"
     near_miss: str = "authors"
     weight_counts: str = "authors"
+    centre: str = "float32"
+    focal: str = "fixed"
 
 
 class EpochOrder(Sampler[int]):

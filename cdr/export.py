@@ -98,6 +98,7 @@ def program_metadata(predictor: Predictor, frames: torch.Tensor, n_boxes: int) -
     height, width = frames.shape[-2:]
     return {"checkpoint": predictor.source, "with_sigma": predictor.with_sigma,
             "crop": predictor.crop.as_dict(), "crop_side": predictor.crop.side,
+            "focal": predictor.net.focal,
             "frame_size": [int(width), int(height)], "frames": int(frames.shape[0]),
             "boxes": int(n_boxes), "working_grid": list(predictor.grid_for(width, height)),
             "training_path": working_grid(width, height, predictor.crop) is None,

@@ -29,11 +29,14 @@ class CDRModule(L.LightningModule):
     the model on its own (`CDRModule.load_from_checkpoint(path)`).
 
     backbone: keyword arguments of `cdr.models.backbone.build_backbone`.
-    crop: CropSpec fields (cfactor, rfactor, filter, padding, box_norm).
+    crop: CropSpec fields (cfactor, rfactor, filter, padding, box_norm, centre).
     class_weights: (7,) weights w_c, computed from the training data before the model is
         built (`cdr.losses.effective_number_weights`); kept in a buffer.
     save_backbone: "auto" saves the backbone's weights only when it is trained; a frozen
         backbone is stored as its identity (weights hash and source) and re-attached on load.
+    focal: the decoder's focal lengths, "calib" (each frame's calibration) or "fixed" (the
+        authors' 0.58, 1.92); checkpoints made before the switch existed load as "calib", what
+        they were trained with.
     camera: the training data's normalised focal lengths {"fx_norm": f_x/W, "fy_norm": f_y/H}
         (medians), so prediction can warn about a camera with another field of view.
     """
@@ -43,7 +46,7 @@ class CDRModule(L.LightningModule):
                  widths: Sequence[int] = DEFAULT_WIDTHS, normalize: bool = False,
                  lr: float = 5e-4, save_backbone: bool | str = "auto",
                  channels_last: bool = True, protocol: str = "", beta: float | None = None,
-                 seed: int = 0, camera: dict | None = None):
+                 seed: int = 0, camera: dict | None = None, focal: str = "calib"):
         super().__init__()
         if loss not in LOSS_FUNCTIONS:
             raise ValueError(f"loss: must be one of {sorted(LOSS_FUNCTIONS)}, got {loss!r}")
@@ -55,7 +58,7 @@ class CDRModule(L.LightningModule):
         crop = {k: v for k, v in dict(crop).items() if k in CropSpec.__dataclass_fields__}
         self.net = CDRNet(build_backbone(**dict(backbone)), decoder=decoder, widths=widths,
                           crop=CropSpec(**crop), normalize=normalize,
-                          channels_last=channels_last)
+                          channels_last=channels_last, focal=focal)
         self.register_buffer("class_weights", torch.tensor(list(class_weights),
                                                            dtype=torch.float32))
         self.loss_fn = LOSS_FUNCTIONS[loss]

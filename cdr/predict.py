@@ -21,7 +21,9 @@ the box centre at the crop centre. Boxes are then placed by the frame's own size
 box normalisations: [authors]' division by 1242×375 only means something for frames of
 KITTI's size. The decoder sees the original boxes and focal lengths in pixels, and Eq. (3) is
 invariant to how they are normalised (f·X/x), so no rounding of scaled boxes enters the
-distance.
+distance. A checkpoint trained with `protocol.focal=fixed` ([authors]) decodes with KITTI's
+normalised 0.58 and 1.92 whatever fx and fy are given (as the authors did): its distances
+hold for KITTI's camera only.
 
 What the network sees of an object is its size on the working grid, set by the focal length
 in grid pixels. It is compared with the training camera's (normalised focal lengths stored in
@@ -70,12 +72,10 @@ from cdr.data.io import (
 )
 from cdr.errors import ConfigError
 from cdr.losses import sigma_metres
+from cdr.models.decoders import KITTI_NORMALISED_FOCAL
 
 log = logging.getLogger("cdr.predict")
 
-#: normalised focal lengths (fx/W, fy/H) of KITTI's colour cameras, for checkpoints that do
-#: not record their training camera
-KITTI_NORMALISED_FOCAL = (0.58, 1.92)
 #: a frame within this fraction of the nominal 1242×375 in both axes takes the training path
 TRAINING_SIZE_TOLERANCE = 0.02
 #: warn when objects appear more than this fraction larger or smaller than in training
@@ -128,7 +128,7 @@ class FrameDistances(nn.Module):
         # boxes are placed by the frame's own size (module docstring)
         crop: CropSpec = self.net.crop
         return crop_resized(resize_frames(frames, self.grid, crop.filter), boxes, frame_index,
-                            _frame_size(frames, boxes), crop.half, crop.padding)
+                            _frame_size(frames, boxes), crop.half, crop.padding, crop.centre)
 
 
 def _frame_size(frames: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -560,7 +560,8 @@ def predict_folder(predictor: Predictor, images, source: BoxSource | None, out_d
             problem(f"{source.path / stem}: {source.kind} for a frame without an image in "
                     f"{folder}")
     meta = {"checkpoint": predictor.source, "with_sigma": predictor.with_sigma,
-            "crop": predictor.crop.as_dict(), "crop_side": predictor.crop.side}
+            "crop": predictor.crop.as_dict(), "crop_side": predictor.crop.side,
+            "focal": predictor.net.focal}
     written, n_objects = [], 0
     for path in paths:
         try:

@@ -63,6 +63,18 @@ def test_per_sample_parameters(golden, name, values):
         np.testing.assert_allclose(got[i], expected, atol=1e-4 if name == "hue" else 1e-5)
 
 
+@pytest.mark.parametrize("name", sorted(OPS))
+def test_ops_refuse_integer_images(name):
+    # a uint8 image would make the factor an integer (0 or 1) and the blends wrap: refused
+    crops = torch.randint(0, 256, (2, 3, 8, 8), dtype=torch.uint8)
+    function = OPS[name]
+    with pytest.raises(TypeError, match=rf"^{function.__name__}: needs float images .* "
+                                        r"got torch\.uint8"):
+        function(crops, 1.2 if name != "hue" else 0.1)
+    with pytest.raises(TypeError, match=r"^apply_augment: needs float images"):
+        apply_augment(crops, fixed_params(2, [0, 1, 2, 3], True, [True, False]))
+
+
 def fixed_params(n: int, order: list[int], sharpen: bool, apply: list[bool]) -> AugmentParams:
     return AugmentParams(
         apply=torch.tensor(apply), jitter_order=torch.tensor([order] * n),

@@ -36,7 +36,8 @@ def frame_tensor(path) -> torch.Tensor:
 
 @pytest.mark.parametrize("protocol", ["clean", "authors"])
 def test_preprocessing_equals_the_crop_cache(kitti_object_root, tmp_path, protocol):
-    crop = CropSpec() if protocol == "clean" else CropSpec(padding="authors", box_norm="nominal")
+    crop = (CropSpec() if protocol == "clean"
+            else CropSpec(padding="authors", box_norm="nominal", centre="float32"))
     prepared = prepare(DataSpec(name="k", root=str(kitti_object_root), cache_dir=str(tmp_path),
                                 num_workers=0), crop)
     table, cached = prepared.load_table(), prepared.load_crops("pool")
@@ -111,6 +112,25 @@ def test_authors_normalise_boxes_by_the_nominal_size():
     # f·X/x is the same in any normalisation: 700 · 1.5 / 60 = 17.5 either way
     torch.testing.assert_close(clean, torch.tensor([17.5]))
     torch.testing.assert_close(authors, torch.tensor([17.5]))
+
+
+def test_authors_decode_with_fixed_focal_lengths_clean_with_the_calibration():
+    a = torch.tensor([[1.5, 0.0, 1.6, 0.0]] * 3)
+    box = torch.tensor([[100.0, 100.0, 160.0, 140.0]] * 3)
+    size = torch.tensor([[1242, 375]] * 3)
+    fx = torch.tensor([700.0, 721.5, 900.0])  # three cameras' calibrations
+    fy = torch.tensor([690.0, 721.5, 880.0])
+    authors = tiny_net(crop=CropSpec(padding="authors", box_norm="nominal"), focal="fixed")
+    clean = tiny_net(focal="calib")
+    # Eq. (3) with w = 60/1242, h = 40/375 and [authors] fx = 0.58, fy = 1.92 for every frame
+    fixed = 0.5 * (0.58 * 1.5 / (60 / 1242) + 1.92 * 1.6 / (40 / 375))
+    torch.testing.assert_close(authors.decode(a, box, size, fx, fy),
+                               torch.full((3,), fixed, dtype=torch.float32))
+    # [clean] the frame's own: f·X/x in pixels
+    torch.testing.assert_close(clean.decode(a, box, size, fx, fy),
+                               0.5 * (fx * 1.5 / 60 + fy * 1.6 / 40))
+    with pytest.raises(ValueError, match="^focal: must be one of"):
+        tiny_net(focal="kitti")
 
 
 # ---- LightningModule ------------------------------------------------------------------------
@@ -195,6 +215,19 @@ def test_checkpoint_without_backbone(tmp_path):
     torch.save(state, weights)
     with pytest.raises(BackboneMismatch, match="backbone weights"):
         CDRModule.load_from_checkpoint(tmp_path / "m.ckpt")
+
+
+def test_focal_mode_is_kept_in_the_checkpoint_and_old_checkpoints_load_as_calib(tmp_path):
+    m = module(focal="fixed")
+    t = trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    t.fit(m, loader(random_batches(1)))
+    t.save_checkpoint(tmp_path / "m.ckpt")
+    assert CDRModule.load_from_checkpoint(tmp_path / "m.ckpt").net.focal == "fixed"
+    # a checkpoint from before the switch: no `focal` hyperparameter, decoded as it was trained
+    ckpt = torch.load(tmp_path / "m.ckpt", weights_only=False)
+    del ckpt["hyper_parameters"]["focal"]
+    torch.save(ckpt, tmp_path / "old.ckpt")
+    assert CDRModule.load_from_checkpoint(tmp_path / "old.ckpt").net.focal == "calib"
 
 
 def test_validation_loss_uses_the_training_weights(tmp_path):

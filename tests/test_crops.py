@@ -1,6 +1,8 @@
 """Crops (PAPER.md Eq. (2)): hand-computed windows at corners and edges for both padding
 modes, the crop side on frames of other sizes, and cache == fresh call."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -112,9 +114,10 @@ def test_crop_side_for_every_frame_size(kitti_object_root):
     assert CropSpec(cfactor=0.5).side == 94  # 2 * ceil(0.5 * 187 / 2) = 2 * 47
 
 
-def test_uint8_resize_is_pils_two_pass_arithmetic(kitti_object_root):
-    # uint8 frames are resized as PIL does (horizontal pass rounded to 8 bits, then vertical);
-    # the float emulation used on devices without a uint8 kernel agrees to within one level
+def test_uint8_resize_native_and_float_emulation_agree(kitti_object_root):
+    # uint8 frames are resized in PIL's two passes (horizontal rounded to 8 bits, then vertical;
+    # against Pillow itself: test_uint8_resize_is_within_one_level_of_pillow); the float
+    # emulation used on devices without a uint8 kernel agrees to within one level
     img = read_image_rgb(kitti_object_root / "training" / "image_2" / "000003.png")
     frame = torch.from_numpy(img).permute(2, 0, 1)[None]
     native = resize_frames(frame, (W, H))
@@ -137,3 +140,113 @@ def test_crops_are_batched_over_frames():
     one = crop_frames(frames[1:], boxes[2:], torch.zeros(1, dtype=torch.long), CropSpec())
     assert torch.equal(both[2], one[0])
     assert not torch.equal(both[0], both[2])  # same box, other frame
+
+
+# ---- the box centre: exact integers [clean] or the authors' float32 arithmetic --------------
+
+def authors_float32_centre(near: np.ndarray, far: np.ndarray, norm: int, work: int) -> np.ndarray:
+    """The authors' CDRDataset.__init__, written independently in NumPy float32: the box
+    normalised (x1n = x1 / 1242, wn = (x2 - x1) / 1242), then ceil((x1n + wn * 0.5) * 621)."""
+    f32 = np.float32
+    x1n = near.astype(f32) / f32(norm)
+    wn = (far - near).astype(f32) / f32(norm)
+    return np.ceil((x1n + wn * f32(0.5)) * f32(work)).astype(np.int64)
+
+
+def exact_centre(near: np.ndarray, far: np.ndarray, norm: int, work: int) -> np.ndarray:
+    """ceil((x1 + x2) · work / (2 · norm)) in integers."""
+    return -((-(near + far) * work) // (2 * norm))
+
+
+def centre_columns(boxes: np.ndarray, centre: str, padding: str = "clean") -> np.ndarray:
+    """The source column at each crop's centre column (half = 1: the window is [x0 - 1, x0 + 1),
+    position 1 is x0 where the window is not clipped), -1 where that is outside the grid."""
+    frame = torch.arange(1, W + 1, dtype=torch.int32).expand(1, 3, H, W)
+    crops = crop_resized(frame, torch.from_numpy(boxes), torch.zeros(len(boxes), dtype=torch.long),
+                         torch.tensor([[1242, 375]]).expand(len(boxes), 2), 1, padding, centre)
+    return crops[:, 0, 1, 1].numpy().astype(np.int64) - 1
+
+
+def every_box_along_x() -> np.ndarray:
+    """Every integer box x1 < x2 <= 1242 on a nominal frame (771 903), rows 100..200."""
+    near, far = np.triu_indices(1243, 1)
+    return np.stack([near, np.full_like(near, 100), far, np.full_like(near, 200)], 1)
+
+
+def test_authors_centre_is_the_float32_arithmetic_for_every_box():
+    boxes = every_box_along_x()
+    near, far = boxes[:, 0], boxes[:, 2]
+    float32, exact = authors_float32_centre(near, far, 1242, W), exact_centre(near, far, 1242, W)
+    differ = float32 != exact
+    # float32 lands just above the integer where x1 + x2 = 4k: one column right, never left
+    assert differ.sum() == 23161
+    assert ((near + far)[differ] % 4 == 0).all() and (float32[differ] == exact[differ] + 1).all()
+    # the crops' centre columns (x0 = 621, right of the grid, reads as a zero)
+    assert np.array_equal(centre_columns(boxes, "float32"), np.where(float32 < W, float32, -1))
+    assert np.array_equal(centre_columns(boxes, "exact"), np.where(exact < W, exact, -1))
+    # rows (375 -> 187): x1 + x2 = 750 is the only integer centre, and float32 keeps it
+    near, far = np.triu_indices(376, 1)
+    assert np.array_equal(authors_float32_centre(near, far, 375, H),
+                          exact_centre(near, far, 375, H))
+
+
+#: real label boxes (ceil'd) where the two arithmetics disagree: frame 000010's car at
+#: x1 + x2 = 1680 (exact centre 420, float32 420.00003) and frame 000019's at 1688 (422)
+REAL_FLOAT32_BOXES = {"000010": (801, 179, 879, 231), "000019": (743, 185, 945, 322)}
+
+
+@pytest.mark.parametrize("frame_name", sorted(REAL_FLOAT32_BOXES))
+def test_authors_crop_of_a_real_box_sits_one_column_right(kitti_object_root, frame_name):
+    img = read_image_rgb(kitti_object_root / "training" / "image_2" / f"{frame_name}.png")
+    frame = torch.from_numpy(img).permute(2, 0, 1)[None].contiguous()
+    box = REAL_FLOAT32_BOXES[frame_name]
+    boxes, index = torch.tensor([box]), torch.zeros(1, dtype=torch.long)
+    authors = CropSpec(padding="authors", box_norm="nominal", centre="float32")
+    exact = CropSpec(padding="authors", box_norm="nominal", centre="exact")
+    shifted, unshifted = (crop_frames(frame, boxes, index, s)[0] for s in (authors, exact))
+    assert torch.equal(shifted[..., :-1], unshifted[..., 1:])
+    assert not torch.equal(shifted, unshifted)
+    expected = authors_float32_centre(np.array([box[0]]), np.array([box[2]]), 1242, W)
+    assert centre_columns(np.array([box]), "float32", "authors")[0] == expected[0]
+    assert expected[0] == (box[0] + box[2]) // 4 + 1  # the exact centre is (x1 + x2) / 4
+
+
+def test_centre_enters_the_cache_key_only_when_float32():
+    # the keys of caches made before the switch (exact centre) stay as they were
+    assert CropSpec().as_dict() == {"cfactor": 0.3, "rfactor": 2.0, "filter": "bicubic_aa",
+                                    "padding": "clean", "box_norm": "frame",
+                                    "crop_code_version": 1}
+    authors = CropSpec(padding="authors", box_norm="nominal", centre="float32")
+    assert authors.as_dict()["centre"] == "float32"
+    assert CropSpec(**{k: v for k, v in authors.as_dict().items() if k != "crop_code_version"}
+                    ) == authors
+    with pytest.raises(ValueError, match="^centre: must be one of"):
+        CropSpec(centre="float64")
+
+
+# ---- uint8 resize against Pillow ------------------------------------------------------------
+
+#: Pillow's `Image.resize((201, 60))` (bicubic, its default) of `pillow_test_image()`, made once
+#: in a throwaway venv with Pillow 13.0.0 (the version is stored beside the values)
+PILLOW_GOLDEN = Path(__file__).resolve().parent / "data" / "golden" / "pillow_resize.npz"
+
+
+def pillow_test_image() -> np.ndarray:
+    """A (121, 402, 3) uint8 image of integer-hash noise: every rounding case of the filter."""
+    i = np.arange(121, dtype=np.int64)[:, None, None]
+    j = np.arange(402, dtype=np.int64)[None, :, None]
+    c = np.arange(3, dtype=np.int64)[None, None, :]
+    return (((i * 7919 + j * 104729 + c * 1299709) ** 2 // 97) % 256).astype(np.uint8)
+
+
+def test_uint8_resize_is_within_one_level_of_pillow():
+    golden = np.load(PILLOW_GOLDEN)
+    pillow = golden["pillow"].astype(np.int64)
+    frame = torch.from_numpy(pillow_test_image()).permute(2, 0, 1)[None].contiguous()
+    native = resize_frames(frame, (201, 60))[0].permute(1, 2, 0).numpy().astype(np.int64)
+    emulated = resize_uint8_two_pass(frame, (201, 60))[0].permute(1, 2, 0).numpy()
+    # the stated bounds (resize_frames): not bit-exact, within one level (native kernel) and
+    # two levels (float32 emulation) on a small share of values
+    for ours, levels in ((native, 1), (emulated.astype(np.int64), 2)):
+        diff = np.abs(ours - pillow)
+        assert diff.max() <= levels and 0 < (diff > 0).mean() < 0.005

@@ -12,12 +12,13 @@ import torch
 from conftest import compose
 
 from cdr.classes import MAJORITY_CLASS
-from cdr.config import ConfigError, protocol_spec, sampling_spec, validate
+from cdr.config import ConfigError, crop_spec, module_kwargs, protocol_spec, sampling_spec, validate
 from cdr.datamodule import CDRDataModule, ProtocolSpec, SamplingSpec
 from cdr.losses import effective_number_weights
 
 AUTHORS = ProtocolSpec()
-CLEAN = ProtocolSpec("clean", "clean", "frame", True, "eval", "clean", "copy", "clean", "clean")
+CLEAN = ProtocolSpec("clean", "clean", "frame", True, "eval", "clean", "copy", "clean", "clean",
+                     "exact", "calib")
 
 
 def datamodule(prepared, protocol=AUTHORS, tmp_path=None, **kw) -> CDRDataModule:
@@ -137,6 +138,8 @@ def test_data_dependent_checks_name_the_key(synthetic_tiny):
     ("sampling.strategy=smote", r"^sampling.strategy: must be one of"),
     ("protocol.name=mine", r"^protocol.name: must be one of"),
     ("protocol.padding=reflect", r"^protocol.padding: must be one of"),
+    ("protocol.focal=kitti", r"^protocol.focal: must be one of"),
+    ("protocol.centre=float64", r"^protocol.centre: must be one of"),
     ("datamodule.batch_size=0", r"^datamodule.batch_size: must be >= 1"),
     ("datamodule.num_workers=-2", r"^datamodule.num_workers: must be >= 0"),
     ("beta=1.5", r"^beta: must be in \[0, 1\)"),
@@ -156,4 +159,8 @@ def test_specs_from_the_protocol_configs(tmp_path, test_cache):
     clean = compose("train", ["protocol=clean"], tmp_path, test_cache)
     assert protocol_spec(authors.protocol) == AUTHORS
     assert protocol_spec(clean.protocol) == CLEAN
+    # the crop centre flows into the crop spec, the focal lengths into the model
+    assert crop_spec(authors.crop).centre == "float32" and crop_spec(clean.crop).centre == "exact"
+    assert module_kwargs(authors, [1.0] * 7)["focal"] == "fixed"
+    assert module_kwargs(clean, [1.0] * 7)["focal"] == "calib"
     assert sampling_spec(authors.sampling) == SamplingSpec()

@@ -22,7 +22,8 @@ from cdr.export import (
     program_metadata,
     save_program,
 )
-from cdr.predict import BoxSource, Predictor, read_focal_lengths
+from cdr.module import CDRModule
+from cdr.predict import BoxInput, BoxSource, Predictor, read_focal_lengths
 
 #: the small trained model of test_predict (one per session)
 trained_ckpt = test_predict.trained_ckpt
@@ -99,3 +100,24 @@ def test_onnx_export_or_a_clear_skip(trained_ckpt, tmp_path):
     assert (tmp_path / "cdr.onnx").stat().st_size > 0
     if report["checked"]:
         assert report["max_abs_diff_m"] < 1e-3, json.dumps(report)
+
+
+def test_fixed_focal_lengths_hold_in_prediction_and_export(trained_ckpt, kitti_object_root):
+    # the trained model as a protocol.focal=fixed ([authors]) checkpoint decodes with 0.58 and
+    # 1.92 whatever the calibration: what the calib model gives for KITTI's 0.58·1242, 1.92·375
+    fixed = Predictor(CDRModule.load_from_checkpoint(trained_ckpt, focal="fixed"))
+    calib = Predictor.load(trained_ckpt)
+    image = read_image_rgb(kitti_object_root / "training" / "image_2" / "000001.png")
+    assert image.shape == (375, 1242, 3)
+    boxes = [BoxInput((600, 170, 681, 231)), BoxInput((100, 180, 220, 260))]
+    kitti = [o.distance for o in calib(image, boxes, fx=0.58 * 1242, fy=1.92 * 375).objects]
+    other_camera = [o.distance for o in calib(image, boxes, fx=700.0, fy=690.0).objects]
+    assert abs(other_camera[0] / kitti[0] - 1) > 0.01
+    for fx, fy in ((721.5377, 721.5377), (700.0, 690.0)):
+        got = [o.distance for o in fixed(image, boxes, fx=fx, fy=fy).objects]
+        np.testing.assert_allclose(got, kitti, rtol=1e-6)
+    inputs = padded_inputs(image, boxes, 700.0, 690.0, 2)
+    with torch.no_grad():
+        distance, _ = export_program(fixed, *inputs).module()(*inputs)
+    np.testing.assert_allclose(distance.numpy(), kitti, rtol=1e-5)
+    assert program_metadata(fixed, inputs[0], 2)["focal"] == "fixed"

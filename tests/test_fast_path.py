@@ -19,7 +19,8 @@ from cdr.run import run
 
 TINY = {"name": "tiny_frozen", "widths": [8, 16, 32, 64], "depths": [1, 1, 1, 1],
         "stochastic_depth_prob": 0.3, "layer_scale": 1.0}
-CLEAN = ProtocolSpec("clean", "clean", "frame", True, "eval", "clean", "copy", "clean", "clean")
+CLEAN = ProtocolSpec("clean", "clean", "frame", True, "eval", "clean", "copy", "clean", "clean",
+                     "exact", "calib")
 
 
 def frozen_net(train_mode="eval", seed=0, normalize=False) -> CDRNet:

@@ -33,6 +33,11 @@ PADDING_MODES = ("clean", "authors")
 
 BOX_NORMS = ("frame", "nominal")
 
+#: how the box centre on the working grid is computed: [clean] "exact", in integers; [authors]
+#: "float32", the authors' float32 arithmetic (CDRDataset.__init__), which lands just above
+#: the integer for some boxes with x1 + x2 = 4k and moves their window one column right
+CENTRES = ("exact", "float32")
+
 #: bumped whenever the crop arithmetic changes, so caches made by older code are rebuilt
 CROP_CODE_VERSION = 1
 
@@ -47,6 +52,9 @@ class CropSpec:
     #: what boxes are normalised by: the frame's own size [clean, "frame"] or the nominal
     #: 1242×375 whatever the frame [authors, "nominal"]
     box_norm: str = "frame"
+    #: the box centre in exact integer arithmetic [clean, "exact"] or in the authors' float32
+    #: arithmetic [authors, "float32"]
+    centre: str = "exact"
 
     def __post_init__(self):
         if not self.cfactor > 0:
@@ -59,6 +67,8 @@ class CropSpec:
             raise ValueError(f"padding: must be one of {PADDING_MODES}, got {self.padding!r}")
         if self.box_norm not in BOX_NORMS:
             raise ValueError(f"box_norm: must be one of {BOX_NORMS}, got {self.box_norm!r}")
+        if self.centre not in CENTRES:
+            raise ValueError(f"centre: must be one of {CENTRES}, got {self.centre!r}")
 
     @property
     def working_size(self) -> tuple[int, int]:
@@ -75,9 +85,14 @@ class CropSpec:
         return 2 * self.half
 
     def as_dict(self) -> dict:
-        return {"cfactor": self.cfactor, "rfactor": self.rfactor, "filter": self.filter,
-                "padding": self.padding, "box_norm": self.box_norm,
-                "crop_code_version": CROP_CODE_VERSION}
+        """The fields and the crop code version: cache keys and checkpoints. `centre` is left
+        out where it is "exact" (the arithmetic before the switch existed), so caches made
+        then keep their keys; a spec without it reads back as "exact"."""
+        fields = {"cfactor": self.cfactor, "rfactor": self.rfactor, "filter": self.filter,
+                  "padding": self.padding, "box_norm": self.box_norm}
+        if self.centre != "exact":
+            fields["centre"] = self.centre
+        return {**fields, "crop_code_version": CROP_CODE_VERSION}
 
 
 def working_size(rfactor: float = 2.0) -> tuple[int, int]:
@@ -94,10 +109,14 @@ def resize_frames(frames: torch.Tensor, size: tuple[int, int], filter: str = DEF
                   ) -> torch.Tensor:
     """Resize (B, 3, H, W) frames to `size` = (width, height) with a named antialiased filter.
 
-    uint8 frames stay uint8 with PIL's arithmetic (the authors resized with PIL): a horizontal
-    pass, rounded to 8 bits, then a vertical pass. On the CPU this is PyTorch's native uint8
-    kernel; elsewhere (no uint8 kernel on CUDA) the two passes run in float32 with rounding in
-    between, which agrees with it to within one level on about 0.3 % of values.
+    uint8 frames stay uint8 and are resized as PIL's `Image.resize` resizes them (the authors'
+    resize), to within one level, not bit-exactly: a horizontal pass in fixed point, rounded to
+    8 bits, then a vertical pass. On the CPU this is PyTorch's native uint8 kernel, modelled on
+    Pillow-SIMD with coarser fixed-point filter weights than Pillow's: on the 20 KITTI object
+    frames in ../shared 0.086 % of values differ from Pillow 13's, each by one level. Elsewhere
+    (no uint8 kernel on CUDA) the two passes run in float32 with rounding in between: 0.25 % of
+    values differ from Pillow's, by at most two levels. (tests/test_crops.py pins both bounds
+    against a stored Pillow output.)
     Float frames (values in [0, 1]) are resized in one pass and clamped to [0, 1]."""
     mode, antialias = FILTERS[filter]
     width, height = size
@@ -115,7 +134,8 @@ def resize_frames(frames: torch.Tensor, size: tuple[int, int], filter: str = DEF
 def resize_uint8_two_pass(frames: torch.Tensor, size: tuple[int, int],
                           filter: str = DEFAULT_FILTER) -> torch.Tensor:
     """PIL's uint8 resize emulated in float32 (for devices without a uint8 kernel):
-    horizontal pass, round to 8 bits, vertical pass, round."""
+    horizontal pass, round to 8 bits, vertical pass, round; within two levels of Pillow's
+    (`resize_frames`)."""
     mode, antialias = FILTERS[filter]
     width, height = size
     horizontal = F.interpolate(frames.float(), size=(frames.shape[-2], width), mode=mode,
@@ -128,13 +148,33 @@ def _ceil_div(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return -torch.div(-a, b, rounding_mode="floor")
 
 
-def _window(centre_num: torch.Tensor, norm: torch.Tensor, work: int, half: int, padding: str):
-    """Start and valid interval [lo, hi) of the windows along one axis.
+def _box_centre(near: torch.Tensor, far: torch.Tensor, norm: torch.Tensor, work: int,
+                centre: str) -> torch.Tensor:
+    """The box centre on the working grid, Eq. (2): x0 = ceil((x1n + wn/2) · work), with
+    x1n = x1 / norm and wn = (x2 − x1) / norm.
 
-    centre_num = x1 + x2 (integer pixels); the box centre on the working grid is
-    x0 = ceil((x1n + wn/2) · work) = ceil((x1 + x2) · work / (2 · norm)), computed exactly in
-    integers (no float noise at exact halves)."""
-    x0 = _ceil_div(centre_num * work, 2 * norm).clamp(0, work)
+    "exact": ceil((x1 + x2) · work / (2 · norm)) in integers (no float noise at exact halves).
+    "float32": the authors' arithmetic step by step in float32 (IEEE division, as torch's CPU
+    and CUDA kernels divide): x1n and wn rounded to float32 on their own, then the sum, then
+    the product. Where x1 + x2 is a multiple of 4 the exact value is an integer, and float32
+    lands just above it for some boxes (e.g. (801, 879) at 621/1242: 420.00003, ceil 421
+    instead of 420): their window sits one column right. (A compiler that approximates
+    division, as Triton's float32 `/` does, may move a rare window by a column.)"""
+    if centre == "exact":
+        return _ceil_div((near + far) * work, 2 * norm)
+    if centre != "float32":
+        raise ValueError(f"centre must be one of {CENTRES}, got {centre!r}")
+    norm = norm.to(torch.float32)
+    start = near.to(torch.float32) / norm
+    extent = (far - near).to(torch.float32) / norm
+    return torch.ceil((start + extent * 0.5) * work).to(torch.int64)
+
+
+def _window(near: torch.Tensor, far: torch.Tensor, norm: torch.Tensor, work: int, half: int,
+            padding: str, centre: str):
+    """Start and valid interval [lo, hi) of the windows along one axis, for boxes spanning
+    [near, far) integer pixels normalised by `norm`."""
+    x0 = _box_centre(near, far, norm, work, centre).clamp(0, work)
     if padding == "clean":
         start = x0 - half
         return start, torch.zeros_like(start), torch.full_like(start, work)
@@ -145,7 +185,8 @@ def _window(centre_num: torch.Tensor, norm: torch.Tensor, work: int, half: int, 
 
 
 def crop_resized(resized: torch.Tensor, boxes: torch.Tensor, frame_index: torch.Tensor,
-                 norm_sizes: torch.Tensor, half: int, padding: str = "clean") -> torch.Tensor:
+                 norm_sizes: torch.Tensor, half: int, padding: str = "clean",
+                 centre: str = "exact") -> torch.Tensor:
     """Gather (N, 3, 2·half, 2·half) windows from frames already at the working size.
 
     resized: (B, 3, Hw, Ww) frames at the working size, any dtype.
@@ -153,14 +194,17 @@ def crop_resized(resized: torch.Tensor, boxes: torch.Tensor, frame_index: torch.
     frame_index: (N,) index of each box's frame in `resized`.
     norm_sizes: (N, 2) the (width, height) boxes are normalised by: the frame's own size
         [clean] or the nominal 1242×375 [authors].
+    centre: the box centre's arithmetic, "exact" [clean] or "float32" [authors].
     """
     if padding not in PADDING_MODES:
         raise ValueError(f"padding must be one of {PADDING_MODES}, got {padding!r}")
     boxes = boxes.to(torch.int64)
     norm_sizes = norm_sizes.to(torch.int64)
     work_h, work_w = resized.shape[-2], resized.shape[-1]
-    sx, lox, hix = _window(boxes[:, 0] + boxes[:, 2], norm_sizes[:, 0], work_w, half, padding)
-    sy, loy, hiy = _window(boxes[:, 1] + boxes[:, 3], norm_sizes[:, 1], work_h, half, padding)
+    sx, lox, hix = _window(boxes[:, 0], boxes[:, 2], norm_sizes[:, 0], work_w, half, padding,
+                           centre)
+    sy, loy, hiy = _window(boxes[:, 1], boxes[:, 3], norm_sizes[:, 1], work_h, half, padding,
+                           centre)
     offsets = torch.arange(2 * half, device=resized.device)
     cols = sx[:, None] + offsets  # (N, S)
     rows = sy[:, None] + offsets
@@ -187,7 +231,7 @@ def crop_frames(frames: torch.Tensor, boxes: torch.Tensor, frame_index: torch.Te
         frame_sizes = torch.tensor([[w, h]], dtype=torch.int64, device=frames.device).expand(
             len(boxes), 2)
     return crop_resized(resized, boxes, frame_index, norm_sizes_for(spec.box_norm, frame_sizes),
-                        spec.half, spec.padding)
+                        spec.half, spec.padding, spec.centre)
 
 
 def norm_sizes_for(box_norm: str, frame_sizes: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ from torch import nn
 
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_frames, norm_sizes_for
 from cdr.models.backbone import Backbone
-from cdr.models.decoders import build_decoder
+from cdr.models.decoders import FOCAL_MODES, KITTI_NORMALISED_FOCAL, build_decoder
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -45,9 +45,14 @@ class RegressionBlock(nn.Module):
 class CDRNet(nn.Module):
     def __init__(self, backbone: Backbone, decoder: str = "base",
                  widths: Sequence[int] = DEFAULT_WIDTHS, crop: CropSpec | None = None,
-                 normalize: bool = False, channels_last: bool = True):
+                 normalize: bool = False, channels_last: bool = True, focal: str = "calib"):
         super().__init__()
+        if focal not in FOCAL_MODES:
+            raise ValueError(f"focal: must be one of {FOCAL_MODES}, got {focal!r}")
         self.crop = crop or CropSpec()
+        #: the decoder's focal lengths: "calib" (each frame's) or "fixed" (the authors' 0.58,
+        #: 1.92 for every frame)
+        self.focal = focal
         self.normalize = bool(normalize)
         self.channels_last = bool(channels_last)
         self.backbone = backbone
@@ -87,12 +92,17 @@ class CDRNet(nn.Module):
 
     def decode(self, a: torch.Tensor, box: torch.Tensor, frame_size: torch.Tensor,
                fx: torch.Tensor, fy: torch.Tensor) -> torch.Tensor:
-        """Normalise boxes and focal lengths ([clean] by the frame's size, [authors] by
-        1242×375) and apply the decoder."""
+        """Normalise boxes ([clean] by the frame's size, [authors] by 1242×375) and apply the
+        decoder with the focal lengths in pixels normalised likewise ("calib"), or with the
+        authors' fixed 0.58 and 1.92 whatever fx and fy ("fixed")."""
         norm = norm_sizes_for(self.crop.box_norm, frame_size).to(box.dtype)
         w = (box[:, 2] - box[:, 0]) / norm[:, 0]
         h = (box[:, 3] - box[:, 1]) / norm[:, 1]
-        return self.decoder(a, w, h, fx / norm[:, 0], fy / norm[:, 1])
+        if self.focal == "fixed":
+            fx_norm, fy_norm = (torch.full_like(w, f) for f in KITTI_NORMALISED_FOCAL)
+        else:
+            fx_norm, fy_norm = fx / norm[:, 0], fy / norm[:, 1]
+        return self.decoder(a, w, h, fx_norm, fy_norm)
 
     # --- the whole network ------------------------------------------------------------------
 
@@ -124,7 +134,7 @@ class CDRNet(nn.Module):
     def describe(self) -> dict:
         """What prediction needs to rebuild and use this network (stored in checkpoints)."""
         return {"crop": self.crop.as_dict(), "working_size": list(self.crop.working_size),
-                "crop_side": self.crop.side, "normalize": self.normalize,
+                "crop_side": self.crop.side, "normalize": self.normalize, "focal": self.focal,
                 "nominal_size": list(NOMINAL_SIZE),
                 "decoder": type(self.decoder).__name__, "widths": [
                     m.out_features for m in self.regression.layers if isinstance(m, nn.Linear)]}

@@ -12,6 +12,13 @@ from torch import nn
 #: |1 + a| below this counts as zero
 EPS = 1e-6
 
+#: normalised focal lengths (f_x/W, f_y/H) of KITTI's colour cameras: what the authors feed
+#: the decoder for every frame
+KITTI_NORMALISED_FOCAL = (0.58, 1.92)
+#: where the decoder's focal lengths come from: [clean] "calib", each frame's calibration;
+#: [authors] "fixed", KITTI_NORMALISED_FOCAL whatever the frame
+FOCAL_MODES = ("calib", "fixed")
+
 
 class DecoderError(ValueError):
     """Inputs on which a decoder's formula is undefined."""

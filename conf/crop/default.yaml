@@ -6,3 +6,5 @@ rfactor: 2.0
 filter: bicubic_aa
 padding: ${protocol.padding}
 box_norm: ${protocol.box_norm}
+# exact (integer) or float32 (the authors' arithmetic) box centre
+centre: ${protocol.centre}

@@ -3,8 +3,12 @@
 name: authors
 # crops: clipped windows padded on both sides equally (shifts clipped crops)
 padding: authors
-# boxes (and focal lengths) normalised by 1242x375 whatever the frame
+# boxes normalised by 1242x375 whatever the frame
 box_norm: nominal
+# crop-window centre in the authors' float32 arithmetic (one column right for some boxes)
+centre: float32
+# decoder focal lengths: the fixed normalised fx = 0.58, fy = 1.92 for every frame
+focal: fixed
 # backbone input: [0, 1] pixels, no ImageNet normalisation
 normalize: false
 # frozen backbone left in train mode while training: stochastic depth on

@@ -4,6 +4,10 @@ name: clean
 padding: clean
 # boxes (and focal lengths) normalised by the frame's own size
 box_norm: frame
+# crop-window centre computed exactly, in integers
+centre: exact
+# decoder focal lengths: each frame's calibration, P2[0,0]/W and P2[1,1]/H
+focal: calib
 # backbone input: ImageNet mean/std
 normalize: true
 # frozen backbone kept in eval mode: deterministic, cacheable features
