@@ -10,7 +10,8 @@ PROTOCOLS = ("authors", "clean")
 PROTOCOL_CHOICES = {"padding": ("authors", "clean"), "box_norm": ("nominal", "frame"),
                     "train_mode": ("authors", "eval"), "split": ("authors", "clean"),
                     "oversample": ("random", "copy"), "near_miss": ("authors", "clean"),
-                    "weight_counts": ("authors", "clean")}
+                    "weight_counts": ("authors", "clean"), "centre": ("float32", "exact"),
+                    "focal": ("fixed", "calib")}
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,8 @@ class ProtocolSpec:
     oversample: str = "random"
     near_miss: str = "authors"
     weight_counts: str = "authors"
+    centre: str = "float32"
+    focal: str = "fixed"
 
     def __post_init__(self):
         if self.name not in PROTOCOLS:

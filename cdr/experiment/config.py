@@ -67,7 +67,7 @@ def crop_spec(crop: DictConfig) -> CropSpec:
     """`cfg.crop` -> CropSpec."""
     return _build("crop", lambda: CropSpec(
         cfactor=float(crop.cfactor), rfactor=float(crop.rfactor), filter=crop.filter,
-        padding=crop.padding, box_norm=crop.box_norm))
+        padding=crop.padding, box_norm=crop.box_norm, centre=crop.centre))
 
 
 def protocol_spec(protocol: DictConfig) -> ProtocolSpec:
@@ -152,7 +152,8 @@ class RunSpec:
             "crop": prepare.crop.as_dict(), "decoder": cfg.decoder.name, "loss": cfg.loss.name,
             "widths": list(cfg.model.widths), "normalize": protocol.normalize,
             "lr": float(cfg.model.lr), "save_backbone": cfg.model.save_backbone,
-            "channels_last": bool(cfg.model.channels_last), "protocol": protocol.name,
+            "channels_last": bool(cfg.model.channels_last), "focal": protocol.focal,
+            "protocol": protocol.name,
             "beta": float(cfg.beta), "seed": int(cfg.seed)}
         dm = cfg.datamodule
         datamodule = {
