@@ -19,10 +19,11 @@ import argparse
 import json
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 from cdr.data.crops import CropSpec
-from cdr.data.prepare import CHUNK_FRAMES, DataSpec, _Call, _map_frames, prepare
+from cdr.data.prepare import CHUNK_FRAMES, DataSpec, map_frames, prepare
 from cdr.data.readers import read_image_rgb, read_velodyne
 
 DEFAULT_SOURCE = Path(__file__).resolve().parents[3] / "shared" / "data" / "kitti" / "object"
@@ -118,7 +119,7 @@ def main(argv=None) -> dict:
         # flattered by a cold page cache on the first pass
         floors = []
         t0 = time.perf_counter()
-        list(_map_frames(_Call(_read_frame, str(root)), ids, args.workers, "io floor"))
+        list(map_frames(partial(_read_frame, str(root)), ids, args.workers, "io floor"))
         floors.append(time.perf_counter() - t0)
         spec = DataSpec(name="bench", root=str(root), cache_dir=str(Path(tmp) / "cache"),
                         num_workers=args.workers)
@@ -126,7 +127,7 @@ def main(argv=None) -> dict:
         prepared = prepare(spec, CropSpec())
         t_prepare = time.perf_counter() - t0
         t0 = time.perf_counter()
-        list(_map_frames(_Call(_read_frame, str(root)), ids, args.workers, "io floor"))
+        list(map_frames(partial(_read_frame, str(root)), ids, args.workers, "io floor"))
         floors.append(time.perf_counter() - t0)
         n_objects = prepared.summary["objects"]["total"]
     floor = min(floors)

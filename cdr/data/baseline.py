@@ -67,12 +67,3 @@ def baseline_depth(path: str | os.PathLike, width: int, height: int) -> Baseline
     depth = STEREO_SCALE / s_big
     depth[touched] = 0.0  # every pixel an invalid value contributed to is left out
     return BaselineDepth(depth=depth, n_invalid=int(invalid.sum()))
-
-
-def find_disparity_file(folder: Path, stem_path: Path) -> Path | None:
-    """`<stem>_disp.npy`, else `<stem>_depth.npy`, beside `stem_path` in `folder` terms."""
-    for suffix in DISPARITY_SUFFIXES:
-        candidate = folder / f"{stem_path}{suffix}"
-        if candidate.is_file():
-            return candidate
-    return None

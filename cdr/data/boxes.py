@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from cdr.classes import COCO_TO_CLASS, KITTI_IGNORED_TYPES, KITTI_TYPE_TO_CLASS
 from cdr.data.readers import read_text_lines
@@ -199,3 +200,15 @@ def detection_boxes(path: str | os.PathLike, width: int, height: int, on_drop,
         boxes.append(Box(cls=cls, label_type=COCO_NAMES[coco], box_source="detections",
                          x1=x1, y1=y1, x2=x2, y2=y2, conf=conf))
     return boxes
+
+
+def frame_boxes(kind: str, path: str | os.PathLike, width: int, height: int, on_drop,
+                threshold: float = DEFAULT_CONF_THRESHOLD) -> list[Box] | None:
+    """The boxes of one frame from its KITTI label file (`kind` "labels") or its YOLO text
+    file ("detections"), for data preparation and prediction alike. None when the detection
+    file does not exist: YOLO writes no file for a frame without detections."""
+    if kind == "labels":
+        return label_boxes(read_labels(path, on_drop), width, height, path, on_drop)
+    if not Path(path).is_file():
+        return None
+    return detection_boxes(path, width, height, on_drop, threshold)

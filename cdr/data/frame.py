@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,5 +59,3 @@ class Frame:
         T = np.vstack([self.velo_to_cam, [0.0, 0.0, 0.0, 1.0]])
         return self.P @ R0 @ T
 
-    def with_(self, **changes) -> Frame:
-        return replace(self, **changes)

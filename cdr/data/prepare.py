@@ -23,6 +23,7 @@ import sys
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +33,8 @@ from tqdm import tqdm
 
 from cdr.classes import CLASS_NAMES
 from cdr.data import layouts
-from cdr.data.baseline import baseline_depth
-from cdr.data.boxes import DEFAULT_CONF_THRESHOLD, Box, detection_boxes, label_boxes, read_labels
+from cdr.data.baseline import DISPARITY_SUFFIXES, baseline_depth
+from cdr.data.boxes import DEFAULT_CONF_THRESHOLD, Box, frame_boxes
 from cdr.data.crops import CropSpec, crop_frames
 from cdr.data.frame import Frame
 from cdr.data.lidar import (
@@ -159,7 +160,7 @@ def _side_file(image_path: Path, frame_key: str, folder: str | None, suffix: str
 
 
 def _disparity_file(image_path: Path, frame_key: str, folder: str | None) -> Path | None:
-    for suffix in ("_disp.npy", "_depth.npy"):
+    for suffix in DISPARITY_SUFFIXES:
         path = _side_file(image_path, frame_key, folder, suffix)
         if path is not None and path.is_file():
             return path
@@ -231,13 +232,12 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
             if frame.label_path is None:
                 raise DataError(frame.image_path, "this layout has no label files; use "
                                 "data.boxes=detections", "missing_label")
-            boxes = label_boxes(read_labels(frame.label_path, on_drop), width, height,
-                                frame.label_path, on_drop)
+            boxes = frame_boxes("labels", frame.label_path, width, height, on_drop)
         else:
             det_path = _side_file(frame.image_path, frame.frame_key, spec.detections, ".txt")
-            if det_path.is_file():
-                boxes = detection_boxes(det_path, width, height, on_drop, spec.conf_threshold)
-            else:  # YOLO writes no file for a frame without detections
+            boxes = frame_boxes("detections", det_path, width, height, on_drop,
+                                spec.conf_threshold)
+            if boxes is None:
                 boxes = []
                 result.drops.append(("frame_without_detections", f"{det_path}: no detections"))
         lidar = lidar_pixels(points, frame.velo_to_image(), width, height, spec.depth_value)
@@ -316,7 +316,7 @@ def _init_worker():
     torch.set_num_threads(1)
 
 
-def _map_frames(fn: Callable, items: list, num_workers: int, desc: str):
+def map_frames(fn: Callable, items: list, num_workers: int, desc: str):
     """Ordered results of fn over items, in worker processes when num_workers > 0."""
     if num_workers == 0 or len(items) <= 1:
         for item in tqdm(items, desc=desc, unit="frame", leave=False, file=sys.stderr):
@@ -332,16 +332,6 @@ def _map_frames(fn: Callable, items: list, num_workers: int, desc: str):
         it = pool.imap(fn, items, chunksize=4)
         yield from tqdm(it, total=len(items), desc=desc, unit="frame", leave=False,
                         file=sys.stderr)
-
-
-class _Call:
-    """Picklable partial for the pool."""
-
-    def __init__(self, fn, *args):
-        self.fn, self.args = fn, args
-
-    def __call__(self, item):
-        return self.fn(*self.args, item)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -405,7 +395,7 @@ def prepare(spec: DataSpec, crop: CropSpec) -> Prepared:
             _reused(table_dir, summary, spec.strict)
         crops_dir = table_dir / f"crops-{crop_key(table_path, crop)}"
         if not (crops_dir / "done.json").exists():
-            _build_crops(spec, crop, table_path, crops_dir, table_dir)
+            _build_crops(spec, crop, table_path, crops_dir)
     return Prepared(root=Path(spec.root), table_dir=table_dir, table_path=table_path,
                     summary=summary, crop_spec=crop, crops_dir=crops_dir, built=built,
                     frames_processed=processed, chunks_written=written)
@@ -464,7 +454,7 @@ def _build_table(spec: DataSpec, crop: CropSpec, refs: list, inputs: list[dict],
         shown = ", ".join(refs[j].frame_key for j in todo[:5]) + (", ..." if len(todo) > 5 else "")
         log.info("preparing %d of %d frames (new, changed or not yet done%s); reusing the "
                  "others' saved results", len(todo), len(refs), f": {shown}" if todo else "")
-    fresh = _map_frames(_Call(process_frame, spec, crop), [refs[j] for j in todo],
+    fresh = map_frames(partial(process_frame, spec, crop), [refs[j] for j in todo],
                         spec.num_workers, f"prepare {spec.name}")
     results, written = [], []
     for i, chunk in enumerate(chunks):
@@ -514,8 +504,7 @@ def _write_crops(crops_dir: Path, crop: CropSpec, crops_by_split: dict) -> None:
     atomic_write_json(crops_dir / "done.json", {"crop": crop.as_dict(), "counts": counts})
 
 
-def _build_crops(spec: DataSpec, crop: CropSpec, table_path: Path, crops_dir: Path,
-                 table_dir: Path) -> None:
+def _build_crops(spec: DataSpec, crop: CropSpec, table_path: Path, crops_dir: Path) -> None:
     """Crops of an existing table for another crop spec (decodes each frame once)."""
     table = read_table(table_path)
     frames: dict[str, list[int]] = {}
@@ -524,7 +513,7 @@ def _build_crops(spec: DataSpec, crop: CropSpec, table_path: Path, crops_dir: Pa
     items = [(image, [tuple(int(table[c][i]) for c in ("x1", "y1", "x2", "y2")) for i in idx])
              for image, idx in frames.items()]
     out = [None] * len(table)
-    results = _map_frames(_Call(_crop_item, str(spec.root), crop), items, spec.num_workers,
+    results = map_frames(partial(_crop_item, str(spec.root), crop), items, spec.num_workers,
                           f"crops {spec.name}")
     for idx, crops in zip(frames.values(), results):
         for i, c in zip(idx, crops):

@@ -8,12 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cdr.classes import CLASS_NAMES
-from cdr.data.boxes import (
-    DEFAULT_CONF_THRESHOLD,
-    detection_boxes,
-    label_boxes,
-    read_labels,
-)
+from cdr.data.boxes import DEFAULT_CONF_THRESHOLD, frame_boxes
 from cdr.errors import DataError
 from cdr.inference.predictor import BoxInput
 
@@ -48,17 +43,10 @@ class BoxSource:
         return data
 
     def boxes(self, stem: str, width: int, height: int, on_drop) -> list[BoxInput]:
-        if self.kind == "detections":
-            path = self.path / f"{stem}.txt"
-            if not path.is_file():  # YOLO writes no file for a frame without detections
-                return []
-            return [BoxInput.from_box(b) for b in
-                    detection_boxes(path, width, height, on_drop, self.conf_threshold)]
-        if self.kind == "labels":
-            path = self.path / f"{stem}.txt"
-            objects = read_labels(path, on_drop)
-            return [BoxInput.from_box(b) for b in label_boxes(objects, width, height, path,
-                                                              on_drop)]
+        if self.kind in ("detections", "labels"):
+            boxes = frame_boxes(self.kind, self.path / f"{stem}.txt", width, height, on_drop,
+                                self.conf_threshold)
+            return [BoxInput.from_box(b) for b in boxes or []]
         if self.path.is_file():
             data = self._json_file()
             entry = next((v for k, v in data.items() if Path(k).stem == stem), [])
