@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from cdr.protocol import PROTOCOL_CHOICES
+
 #: the nominal KITTI frame (width, height); the working size is this divided by rfactor
 NOMINAL_SIZE = (1242, 375)
 
@@ -29,14 +31,14 @@ DEFAULT_FILTER = "bicubic_aa"
 #: [clean] zeros go where the window left the image, so the box centre stays at the crop
 #: centre; [authors] the clipped window is padded on both sides equally and the first 2·half
 #: pixels kept, which shifts clipped crops (the authors' CDRDataset)
-PADDING_MODES = ("clean", "authors")
+PADDING_MODES = PROTOCOL_CHOICES["padding"]
 
-BOX_NORMS = ("frame", "nominal")
+BOX_NORMS = PROTOCOL_CHOICES["box_norm"]
 
 #: how the box centre on the working grid is computed: [clean] "exact", in integers; [authors]
 #: "float32", the authors' float32 arithmetic (CDRDataset.__init__), which lands just above
 #: the integer for some boxes with x1 + x2 = 4k and moves their window one column right
-CENTRES = ("exact", "float32")
+CENTRES = PROTOCOL_CHOICES["centre"]
 
 #: bumped whenever the crop arithmetic changes, so caches made by older code are rebuilt
 CROP_CODE_VERSION = 1
@@ -44,7 +46,13 @@ CROP_CODE_VERSION = 1
 
 @dataclass(frozen=True)
 class CropSpec:
-    """Everything that determines a crop, apart from frame and box."""
+    """Everything that determines a crop, apart from frame and box.
+
+    The three protocol switches (`padding`, `box_norm`, `centre`) default to the clean
+    protocol's exact arithmetic, on purpose: specs written before a switch existed (cache
+    keys, checkpoints) read back as that arithmetic, and `as_dict` relies on it. Runs never
+    use these defaults: conf/crop/default.yaml sets every switch from `protocol=` (authors by
+    default, as every other default of a run)."""
     cfactor: float = 0.3
     rfactor: float = 2.0
     filter: str = DEFAULT_FILTER
