@@ -9,7 +9,7 @@ It imports torch and nothing of the models."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 import torch.nn.functional as F
@@ -91,6 +91,14 @@ class CropSpec:
     def side(self) -> int:
         """Crop side in pixels: 58 at cfactor 0.3."""
         return 2 * self.half
+
+    @classmethod
+    def from_dict(cls, values) -> CropSpec:
+        """From `as_dict()` (checkpoints, cache records) or any mapping of the fields; keys
+        that are not fields (the code version) are ignored, missing switches take the
+        defaults (see the class docstring)."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in dict(values).items() if k in names})
 
     def as_dict(self) -> dict:
         """The fields and the crop code version: cache keys and checkpoints. `centre` is left

@@ -225,21 +225,7 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
         points = _finite_points(read_velodyne(frame.velodyne_path), frame.velodyne_path,
                                 result)
 
-        def on_drop(reason, message):
-            result.drops.append((reason, message))
-
-        if spec.boxes == "labels":
-            if frame.label_path is None:
-                raise DataError(frame.image_path, "this layout has no label files; use "
-                                "data.boxes=detections", "missing_label")
-            boxes = frame_boxes("labels", frame.label_path, width, height, on_drop)
-        else:
-            det_path = _side_file(frame.image_path, frame.frame_key, spec.detections, ".txt")
-            boxes = frame_boxes("detections", det_path, width, height, on_drop,
-                                spec.conf_threshold)
-            if boxes is None:
-                boxes = []
-                result.drops.append(("frame_without_detections", f"{det_path}: no detections"))
+        boxes = _frame_boxes(spec, frame, width, height, result)
         lidar = lidar_pixels(points, frame.velo_to_image(), width, height, spec.depth_value)
         result.n_lidar_in_image = int((lidar.value > 0).sum())
         base = None
@@ -274,6 +260,25 @@ def process_frame(spec: DataSpec, crop: CropSpec, ref: layouts.FrameRef) -> Fram
         result.rows, result.crops = [], None
         result.error = (err.reason, str(err))
     return result
+
+
+def _frame_boxes(spec: DataSpec, frame: Frame, width: int, height: int,
+                 result: FrameResult) -> list[Box]:
+    """The frame's boxes from its labels or detections; every object left out is a drop."""
+
+    def on_drop(reason, message):
+        result.drops.append((reason, message))
+
+    if spec.boxes == "labels":
+        if frame.label_path is None:
+            raise DataError(frame.image_path, "this layout has no label files; use "
+                            "data.boxes=detections", "missing_label")
+        return frame_boxes("labels", frame.label_path, width, height, on_drop)
+    det_path = _side_file(frame.image_path, frame.frame_key, spec.detections, ".txt")
+    boxes = frame_boxes("detections", det_path, width, height, on_drop, spec.conf_threshold)
+    if boxes is None:
+        result.drops.append(("frame_without_detections", f"{det_path}: no detections"))
+    return boxes or []
 
 
 def _finite_points(points: np.ndarray, path: Path, result: FrameResult) -> np.ndarray:

@@ -262,8 +262,7 @@ def evaluate(cfg: DictConfig) -> dict:
     out = Path(cfg.paths.output_dir)
     ckpt = checkpoint_path(cfg.ckpt)
     model = CDRModule.load_from_checkpoint(ckpt, map_location="cpu")
-    crop = CropSpec(**{k: v for k, v in model.hparams.crop.items()
-                       if k in CropSpec.__dataclass_fields__})
+    crop = CropSpec.from_dict(model.hparams.crop)
     prepared = prepare_data(cfg, crop)
     splits = {"test": ("test",), "pool": ("pool",), "all": ("pool", "test")}.get(cfg.split)
     if splits is None:

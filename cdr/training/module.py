@@ -57,9 +57,8 @@ class CDRModule(L.LightningModule):
         if not lr > 0:
             raise ValueError(f"model.lr: must be > 0, got {lr}")
         self.save_hyperparameters(logger=False)
-        crop = {k: v for k, v in dict(crop).items() if k in CropSpec.__dataclass_fields__}
         self.net = CDRNet(build_backbone(**dict(backbone)), decoder=decoder, widths=widths,
-                          crop=CropSpec(**crop), normalize=normalize,
+                          crop=CropSpec.from_dict(crop), normalize=normalize,
                           channels_last=channels_last, focal=focal)
         self.register_buffer("class_weights", torch.tensor(list(class_weights),
                                                            dtype=torch.float32))
