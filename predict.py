@@ -16,12 +16,16 @@ from cdr.errors import one_line_errors
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="predict")
 def main(cfg: DictConfig) -> None:
-    from cdr.experiment.predict import predict_from_config
+    from cdr.experiment.predict import predict_from_config, prediction_failure
 
     with one_line_errors():
         summary = predict_from_config(cfg)
     print(f"{summary['written']} of {summary['images']} frames, {summary['objects']} objects, "
           f"{len(summary['problems'])} problems: {summary['out']}")
+    failure = prediction_failure(summary, bool(cfg.strict))
+    if failure:
+        print(f"error: {failure}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

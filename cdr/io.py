@@ -1,19 +1,22 @@
-"""Atomic writes and content hashes shared by every cache and result writer.
+"""Atomic writes, content hashes and the cache lock shared by every cache and result writer.
 
 Writes go beside the target, then rename, so an interrupted run never leaves a half-written
-file under the final name; hashes make the cache keys."""
+file under the final name; hashes make the cache keys; the lock makes a second process wait
+for the first one's build instead of doing the same work."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from filelock import FileLock, Timeout
 
 
 @contextmanager
@@ -26,10 +29,45 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tmp)
     try:
         yield tmp
+        # mkstemp creates the file readable by its owner only: give it the mode any new file
+        # gets (the process umask), so other users and jobs can read the caches
+        os.chmod(tmp, 0o666 & ~process_umask())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def process_umask() -> int:
+    """The process's umask (Linux: read from /proc, since setting it to read it back is not
+    safe while other threads create files)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextmanager
+def cache_lock(path: str | os.PathLike, what: str) -> Iterator[None]:
+    """Hold the file lock `path` while building `what`; when another process holds it, say so
+    on stderr before waiting for it (it is building the same thing)."""
+    lock = FileLock(str(path))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        print(f"waiting for {path} (another process is building {what})", file=sys.stderr,
+              flush=True)
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

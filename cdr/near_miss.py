@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from filelock import FileLock
 
 from cdr.errors import check_choice
-from cdr.io import atomic_save_npy, stable_hash
+from cdr.io import atomic_save_npy, cache_lock, stable_hash
 from cdr.ssim import KINDS, iter_pairwise_scores
 
 log = logging.getLogger(__name__)
@@ -123,7 +122,7 @@ class NearMissScorer:
             return compute()
         path = self.cache_path(car_crops, minority_crops)
         path.parent.mkdir(parents=True, exist_ok=True)
-        with FileLock(str(path) + ".lock"):
+        with cache_lock(f"{path}.lock", "the near-miss scores"):
             if path.is_file():
                 log.info("near-miss scores from %s", path)
                 return np.load(path)

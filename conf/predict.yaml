@@ -31,6 +31,8 @@ fy: null
 out: ${paths.output_dir}
 # draw the PNG pictures
 draw: true
+# exit code 1 on any problem (a frame or box left out), not only when no frame was written
+strict: false
 device: cpu
 # torch intra-op threads (null: torch's default)
 threads: null

@@ -49,8 +49,8 @@ class CropSpec:
     box_norm: str = "frame"
 
     def __post_init__(self):
-        if not self.cfactor > 0:
-            raise ValueError(f"cfactor: must be > 0, got {self.cfactor}")
+        if not 0 < self.cfactor <= 1:  # Eq. (2): a crop side of λc · min(W, H), within the frame
+            raise ValueError(f"cfactor: must be in (0, 1], got {self.cfactor}")
         if not self.rfactor > 0:
             raise ValueError(f"rfactor: must be > 0, got {self.rfactor}")
         if self.filter not in FILTERS:

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from filelock import FileLock
 from tqdm import tqdm
 
 from cdr.classes import CLASS_NAMES
@@ -48,6 +47,7 @@ from cdr.io import (
     atomic_save_npy,
     atomic_write_json,
     atomic_write_text,
+    cache_lock,
     file_hash,
     stable_hash,
 )
@@ -304,7 +304,7 @@ def prepare(spec: DataSpec, crop: CropSpec) -> Prepared:
     key = spec.table_key([r.frame_key for r in refs])
     table_dir = Path(spec.cache_dir) / spec.name / f"table-{key}"
     table_dir.mkdir(parents=True, exist_ok=True)
-    with FileLock(str(table_dir / ".lock")):
+    with cache_lock(table_dir / ".lock", f"the object table and crops of {spec.name}"):
         table_path = table_dir / "objects.csv"
         built = not table_path.exists()
         if built:

@@ -7,8 +7,10 @@ that names the key; everything downstream takes the spec, not the config."""
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -30,6 +32,29 @@ def halving_widths(first: int, layers: int) -> ListConfig:
     return OmegaConf.create([int(first) >> i for i in range(int(layers))])
 
 
+def resumed_folder(resume) -> str | None:
+    """The run folder of `resume=<run folder>` (absolute), None without one or when it is no
+    run folder (the job then says so, from a new folder)."""
+    if resume in (None, "") or not (Path(str(resume)) / ".hydra" / "config.yaml").is_file():
+        return None
+    return os.path.abspath(str(resume))
+
+
+def run_dir(resume, new: str) -> str:
+    """hydra.run.dir: a resumed run goes on in its own folder, any other job in a new one."""
+    return resumed_folder(resume) or new
+
+
+def output_subdir(resume) -> str | None:
+    """hydra.output_subdir: none for a resumed run, whose .hydra/ keeps the config and the
+    overrides it was started with."""
+    return None if resumed_folder(resume) else ".hydra"
+
+
+if not OmegaConf.has_resolver("cdr_run_dir"):
+    OmegaConf.register_new_resolver("cdr_run_dir", run_dir)
+if not OmegaConf.has_resolver("cdr_output_subdir"):
+    OmegaConf.register_new_resolver("cdr_output_subdir", output_subdir)
 if not OmegaConf.has_resolver("cdr_root"):
     OmegaConf.register_new_resolver("cdr_root", lambda: str(PROJECT_ROOT))
 if not OmegaConf.has_resolver("cdr_halving_widths"):
@@ -143,6 +168,10 @@ class RunSpec:
             if int(value) < (1 if key == "batch_size" else 0):
                 raise ConfigError(f"datamodule.{key}: must be >= "
                                   f"{1 if key == 'batch_size' else 0}, got {value}")
+        for key in ("max_epochs", "max_steps"):
+            if cfg.trainer.get(key) == 0:
+                raise ConfigError(f"trainer.{key}: 0 trains nothing (the test of an untrained "
+                                  "model would look like a result); give >= 1")
         if int(cfg.aug_views) < 1:
             raise ConfigError(f"aug_views: must be >= 1, got {cfg.aug_views}")
         if cfg.fast_path and not cfg.backbone.freeze:

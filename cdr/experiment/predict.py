@@ -22,6 +22,8 @@ def predict_from_config(cfg) -> dict:
     if c.get("fx") is None and c.get("calib") in (None, ""):
         raise ConfigError("fx: give fx (and fy) in pixels, or calib=<KITTI calib file or "
                           "folder>")
+    if c.get("fx") is not None and c.get("calib") not in (None, ""):
+        raise ConfigError("calib, fx: give one source of focal lengths, calib or fx (and fy)")
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
     source = None
@@ -36,3 +38,16 @@ def predict_from_config(cfg) -> dict:
     predictor = Predictor.load(c["ckpt"], c.get("device") or "cpu")
     return predict_folder(predictor, c["images"], source, Path(c["out"]), c.get("fx"),
                           c.get("fy"), c.get("calib") or None, bool(c.get("draw", True)))
+
+
+def prediction_failure(summary: dict, strict: bool = False) -> str | None:
+    """Why predict.py exits with code 1 although it ran, or None: no frame was written, or
+    (`strict=true`, for pipelines) a frame or box had a problem."""
+    problems = summary["problems"]
+    if not summary["written"]:
+        return (f"images: no frame written ({summary['images']} images, {len(problems)} "
+                f"problems: {summary['out']}/summary.json)")
+    if strict and problems:
+        return (f"strict: {len(problems)} problems ({summary['out']}/summary.json), the first: "
+                f"{problems[0]}")
+    return None

@@ -7,6 +7,7 @@ best checkpoint, write the results, return the validation metric a sweeper optim
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -33,7 +34,7 @@ from cdr.io import atomic_write_json
 from cdr.metrics import scalars
 from cdr.training.datamodule import CDRDataModule
 from cdr.training.features import FeatureStore, feature_store
-from cdr.training.module import CDRModule, resolve_checkpoint
+from cdr.training.module import CDRModule, load_module, read_checkpoint, resolve_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,12 @@ def in_multirun() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
-def overrides() -> list[str]:
+def overrides(cfg: DictConfig | None = None) -> list[str]:
+    """The job's command-line overrides; a resumed run's (`resume=`) are those it was started
+    with, as its folder saved them."""
+    if cfg is not None and cfg.get("resume"):
+        saved = Path(cfg.resume) / ".hydra" / "overrides.yaml"
+        return [str(o) for o in OmegaConf.load(saved)] if saved.is_file() else []
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
@@ -88,7 +94,7 @@ def run(cfg: DictConfig) -> float:
             raise
         atomic_write_json(out / "failed.json", {
             "error": " ".join(f"{type(err).__name__}: {err}".split()),
-            "overrides": overrides(), "traceback": traceback.format_exc()})
+            "overrides": overrides(cfg), "traceback": traceback.format_exc()})
         if not in_multirun():
             raise
         log.error("job failed: %s (details in %s)", err, out / "failed.json")
@@ -96,7 +102,8 @@ def run(cfg: DictConfig) -> float:
 
 
 def resumed_config(cfg: DictConfig) -> DictConfig:
-    """`resume=<run folder>`: that run's own config, continued in its folder."""
+    """`resume=<run folder>`: that run's own config, continued in its folder (Hydra writes
+    into it too, without replacing its .hydra/: conf/hydra/default.yaml)."""
     if not cfg.get("resume"):
         return cfg
     folder = Path(cfg.resume).resolve()
@@ -126,9 +133,7 @@ def train(cfg: DictConfig) -> float:
     # logs are Lightning's, written by rank 0 too)
     writer = is_global_zero()
     if writer:
-        atomic_write_json(out / "run.json", {"git_commit": git_commit(),
-                                             "packages": package_versions(),
-                                             "overrides": overrides()})
+        write_run_json(out, cfg)
     # under DDP, rank 0 prepares before trainer.fit starts the other processes (or, in a
     # multirun, PrepareBeforeFanOut did before the jobs): they find the caches built
     timings = {}
@@ -138,6 +143,10 @@ def train(cfg: DictConfig) -> float:
     datamodule = CDRDataModule(prepared, spec.protocol, spec.sampling, **spec.datamodule,
                                output_dir=out if writer else None)
     datamodule.setup("fit")  # balancing and class weights, before the model is built
+    if cfg.test and not len(datamodule.test_rows):
+        raise ConfigError(f"data: {prepared.table_path} has no test objects "
+                          f"({datamodule.test_set['source']}); set data.splits.test, or "
+                          "test=false")
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     model = CDRModule(**spec.module_kwargs(datamodule.class_weights, datamodule.camera()))
     if spec.fast_path:
@@ -148,6 +157,11 @@ def train(cfg: DictConfig) -> float:
                                     "bytes": store.nbytes()}
     trainer = build_trainer(cfg)
     timings.update(fit(cfg, trainer, model, datamodule))
+    # e.g. trainer.limit_train_batches=0: the metrics of a model that never took a step are
+    # marked, and sweeps leave them out of their figures
+    trained = trainer.global_step > 0
+    if not trained:
+        log.warning("no training step was taken: the results are marked \"trained\": false")
     best = best_checkpoint(trainer)
     if best is None:
         log.warning("no best checkpoint (e.g. a fast dev run): testing the current weights")
@@ -157,10 +171,12 @@ def train(cfg: DictConfig) -> float:
         if not is_global_zero():
             return metric
         write_test_results(out, model, prepared, run={
-            "seed": int(cfg.seed), "protocol": cfg.protocol.name, "overrides": overrides(),
+            "seed": int(cfg.seed), "protocol": cfg.protocol.name, "overrides": overrides(cfg),
+            "trained": trained, "resumed": bool(cfg.get("resume")),
             "data": {"name": cfg.data.name, "table": str(prepared.table_path)},
             "checkpoint": best, "optimized_metric": {cfg.optimized_metric: metric},
-            "balancing": datamodule.describe(), "fast_path": bool(cfg.fast_path),
+            "test_set": datamodule.test_set, "balancing": datamodule.describe(),
+            "fast_path": bool(cfg.fast_path),
             "timings": timings, "wall_time_s": time.time() - started})
         log_hparams(trainer, cfg, model.test_results, metric)
         log.info("test: weighted MAE %.3f m, unweighted %.3f m (%d objects); results in %s",
@@ -176,6 +192,12 @@ def fit(cfg: DictConfig, trainer: L.Trainer, model: CDRModule,
     if cfg.get("resume"):
         last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
         ckpt_path = str(last) if last.is_file() else None
+        if ckpt_path:
+            try:
+                read_checkpoint(last)
+            except DataError as err:
+                raise DataError(last, f"{err.problem}; move it away to train this run again "
+                                "from its start", err.reason) from None
         log.info("resuming from %s", ckpt_path or "the start (no last.ckpt yet)")
     clock = time.time()
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
@@ -188,6 +210,19 @@ def fit(cfg: DictConfig, trainer: L.Trainer, model: CDRModule,
     return timings
 
 
+def write_run_json(out: Path, cfg: DictConfig) -> None:
+    """run.json: the code and packages a run was started with, and its overrides; a resumed
+    run keeps them and adds the code and packages of each resume."""
+    code = {"git_commit": git_commit(), "packages": package_versions()}
+    previous = out / "run.json"
+    if cfg.get("resume") and previous.is_file():
+        info = json.loads(previous.read_text())
+        info["resumes"] = [*info.get("resumes", []), code]
+    else:
+        info = {**code, "overrides": overrides(cfg)}
+    atomic_write_json(previous, info)
+
+
 def write_test_results(out: Path, model: CDRModule, prepared: Prepared, run: dict) -> None:
     """metrics.json (all test objects, and per source split of the table) and
     predictions.csv of the model's last test."""
@@ -198,7 +233,7 @@ def write_test_results(out: Path, model: CDRModule, prepared: Prepared, run: dic
 
 def _epoch_of(ckpt_path: str) -> int:
     """Epochs completed when a checkpoint was written."""
-    return int(torch.load(ckpt_path, map_location="cpu", weights_only=False)["epoch"]) + 1
+    return int(read_checkpoint(ckpt_path)["epoch"]) + 1
 
 
 def optimized_metric(cfg: DictConfig, trainer: L.Trainer, model: CDRModule,
@@ -224,7 +259,9 @@ def build_trainer(cfg: DictConfig) -> L.Trainer:
 
 
 def best_checkpoint(trainer: L.Trainer) -> str | None:
-    callback = trainer.checkpoint_callback
+    """The monitoring checkpoint callback's best.ckpt (the other one keeps last.ckpt)."""
+    callback = next((c for c in trainer.checkpoint_callbacks if c.monitor),
+                    trainer.checkpoint_callback)
     path = getattr(callback, "best_model_path", "") if callback else ""
     return path or None
 
@@ -261,7 +298,10 @@ def evaluate(cfg: DictConfig) -> dict:
     settings): metrics.json and predictions.csv in the output folder."""
     out = Path(cfg.paths.output_dir)
     ckpt = checkpoint_path(cfg.ckpt)
-    model = CDRModule.load_from_checkpoint(ckpt, map_location="cpu")
+    try:
+        model = load_module(ckpt, map_location="cpu")
+    except DataError as err:
+        raise ConfigError(f"ckpt: {err}") from None
     crop = CropSpec(**{k: v for k, v in model.hparams.crop.items()
                        if k in CropSpec.__dataclass_fields__})
     prepared = prepare_data(cfg, crop)
@@ -269,12 +309,15 @@ def evaluate(cfg: DictConfig) -> dict:
     if splits is None:
         raise ConfigError(f"split: test, pool or all, got {cfg.split!r}")
     datamodule = CDRDataModule.for_evaluation(prepared, splits, int(cfg.batch_size))
+    datamodule.setup("test")
+    if not len(datamodule.test_rows):
+        raise ConfigError(f"split: {prepared.table_path} has no {cfg.split} objects")
     trainer = L.Trainer(accelerator=cfg.accelerator, devices=1, logger=False,
                         enable_checkpointing=False, default_root_dir=str(out))
     trainer.test(model, datamodule=datamodule, verbose=False)
     write_test_results(out, model, prepared, run={
         "checkpoint": str(ckpt), "data": {"name": cfg.data.name, "table": str(prepared.table_path)},
-        "split": cfg.split, "overrides": overrides()})
+        "split": cfg.split, "test_set": datamodule.test_set, "overrides": overrides(cfg)})
     log.info("weighted MAE %.3f m over %d objects; results in %s",
              model.test_results["mae_weighted"], model.test_results["n"], out / "metrics.json")
     return model.test_results

@@ -45,10 +45,14 @@ class Job:
     overrides: dict[str, str]
     metrics: dict | None = None
     error: str | None = None
+    #: its metrics.json says "trained": false (no training step): left out of the figures
+    untrained: bool = False
 
     @property
     def status(self) -> str:
-        return "finished" if self.metrics else "failed" if self.error else "unfinished"
+        if self.metrics:
+            return "finished"
+        return "untrained" if self.untrained else "failed" if self.error else "unfinished"
 
 
 @dataclass
@@ -75,7 +79,12 @@ def read_jobs(sweep_dir: Path) -> list[Job]:
         overrides = yaml.safe_load((folder / ".hydra" / "overrides.yaml").read_text()) or []
         job = Job(folder, dict(o.split("=", 1) for o in overrides if "=" in o))
         if (folder / "metrics.json").is_file():
-            job.metrics = json.loads((folder / "metrics.json").read_text())["metrics"]
+            result = json.loads((folder / "metrics.json").read_text())
+            if result.get("run", {}).get("trained", True):
+                job.metrics = result["metrics"]
+            else:
+                job.untrained = True
+                job.error = "the model took no training step (metrics.json: \"trained\": false)"
         elif (folder / "failed.json").is_file():
             job.error = json.loads((folder / "failed.json").read_text())["error"]
         jobs.append(job)

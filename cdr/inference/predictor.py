@@ -34,7 +34,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import pickle
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -50,9 +49,8 @@ from cdr.data.boxes import (
 )
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_resized, resize_frames
 from cdr.data.readers import calib_matrix, read_key_value_file
-from cdr.errors import DataError
 from cdr.losses import sigma_metres
-from cdr.training.module import resolve_checkpoint
+from cdr.training.module import load_module, read_checkpoint, resolve_checkpoint
 
 log = logging.getLogger("cdr.predict")
 
@@ -195,22 +193,9 @@ class Predictor:
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> Predictor:
-        from cdr.models.backbone import WeightsError
-        from cdr.training.module import BackboneMismatch, CDRModule
-
         ckpt = resolve_checkpoint(path)
-        try:
-            module = CDRModule.load_from_checkpoint(ckpt, map_location=device)
-            meta = torch.load(ckpt, map_location="cpu", mmap=True, weights_only=True).get(
-                "cdr", {})
-        except (WeightsError, BackboneMismatch) as err:
-            # a checkpoint that stores its frozen backbone by identity rebuilds it here
-            raise DataError(ckpt, f"backbone: {err}", "bad_backbone") from None
-        except (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError,
-                OSError) as err:
-            text = " ".join(str(err).split())[:200]
-            raise DataError(ckpt, f"not a CDR checkpoint ({type(err).__name__}: {text})",
-                            "bad_checkpoint") from None
+        module = load_module(ckpt, map_location=device)
+        meta = read_checkpoint(ckpt).get("cdr", {})
         camera = meta.get("camera") or {}
         focal = (camera.get("fx_norm", KITTI_NORMALISED_FOCAL[0]),
                  camera.get("fy_norm", KITTI_NORMALISED_FOCAL[1]))

@@ -46,30 +46,66 @@ def distance_label(obj: ObjectDistance) -> tuple[str, str | None]:
 
 
 def draw_prediction(image: np.ndarray, result: FramePrediction) -> np.ndarray:
-    """A BGR copy of the RGB image with every box and "12.3 ± 1.1 m" beside it."""
+    """A BGR copy of the RGB image with every box and "12.3 ± 1.1 m" beside it (labels of
+    nearby boxes placed so that none covers another: `place_labels`)."""
     canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     scale = max(0.4, min(1.2, image.shape[0] / 700))
     thickness = max(1, round(2 * scale))
-    for obj in result.objects:
-        colour = CLASS_COLOURS.get(obj.cls, (255, 255, 255))
+    labels = [distance_label(obj) for obj in result.objects]
+    rects = place_labels([label_size(parts, scale) for parts in labels],
+                         [obj.box[:2] for obj in result.objects], image.shape[1], image.shape[0])
+    colours = [CLASS_COLOURS.get(obj.cls, (255, 255, 255)) for obj in result.objects]
+    for obj, colour in zip(result.objects, colours):
         x1, y1, x2, y2 = obj.box
         cv2.rectangle(canvas, (x1, y1), (x2 - 1, y2 - 1), colour, thickness)
-        _draw_label(canvas, distance_label(obj), x1, y1, colour, scale)
+    for parts, rect, colour in zip(labels, rects, colours):
+        _draw_label(canvas, parts, rect, colour, scale)
     return canvas
 
 
-def _draw_label(canvas: np.ndarray, parts: tuple[str, str | None], x: int, y: int,
-                colour: tuple[int, int, int], scale: float) -> None:
+def label_size(parts: tuple[str, str | None], scale: float) -> tuple[int, int]:
+    """(width, height) in pixels of a drawn label, its margins included."""
+    head, tail = parts
+    (w_head, h), base = cv2.getTextSize(head + " ", FONT, scale, 1)
+    if tail:
+        w_head += (cv2.getTextSize("+", FONT, scale, 1)[0][0]
+                   + cv2.getTextSize(" " + tail, FONT, scale, 1)[0][0])
+    return w_head + 4, h + base + 4
+
+
+def place_labels(sizes: list[tuple[int, int]], corners: list[tuple[int, int]], width: int,
+                 height: int) -> list[tuple[int, int, int, int]]:
+    """(left, top, right, bottom) of each label: at its box's top-left corner, above the box
+    where the frame has room (else just inside it), moved up or down by whole label heights,
+    nearest first, past the labels placed before it, so no two overlap while the frame has
+    room for them."""
+    placed: list[tuple[int, int, int, int]] = []
+    for (w, h), (x, y) in zip(sizes, corners):
+        left = min(max(int(x), 0), max(width - w, 0))
+        first = int(y) - h if int(y) - h >= 0 else int(y) + 1
+        tops = [first] + [first + sign * k * h for k in range(1, height // max(h, 1) + 1)
+                          for sign in (-1, 1)]
+        free = (t for t in tops if 0 <= t <= height - h
+                and not any(_overlap((left, t, left + w, t + h), r) for r in placed))
+        top = next(free, first)
+        placed.append((left, top, left + w, top + h))
+    return placed
+
+
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _draw_label(canvas: np.ndarray, parts: tuple[str, str | None],
+                rect: tuple[int, int, int, int], colour: tuple[int, int, int],
+                scale: float) -> None:
     # Hershey fonts have no "±": it is drawn as a "+" over a bar between the two numbers
     head, tail = parts
     gap = " "
-    (w_head, h), base = cv2.getTextSize(head + gap, FONT, scale, 1)
+    left, top, right, bottom = rect
+    (w_head, h), _ = cv2.getTextSize(head + gap, FONT, scale, 1)
     w_pm = cv2.getTextSize("+", FONT, scale, 1)[0][0] if tail else 0
-    w_tail = cv2.getTextSize(gap + tail, FONT, scale, 1)[0][0] if tail else 0
-    width = w_head + w_pm + w_tail
-    top = y - h - base - 4 if y - h - base - 4 >= 0 else y + 1
-    left = min(max(x, 0), max(canvas.shape[1] - width - 4, 0))
-    cv2.rectangle(canvas, (left, top), (left + width + 4, top + h + base + 4), colour, -1)
+    cv2.rectangle(canvas, (left, top), (right - 1, bottom - 1), colour, -1)
     baseline_y = top + h + 2
     ink = (0, 0, 0)
     cv2.putText(canvas, head + gap, (left + 2, baseline_y), FONT, scale, ink, 1, cv2.LINE_AA)

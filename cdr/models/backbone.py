@@ -16,6 +16,7 @@ from urllib.parse import urlparse
 import torch
 from torch import Tensor, nn
 
+from cdr.errors import UserError, load_failure
 from cdr.models.convnext import PRESETS, ConvNeXt
 
 #: torchvision's IMAGENET1K_V1 files; the part after "-" is the start of the file's sha256
@@ -27,7 +28,7 @@ WEIGHT_URLS = {
 TRAIN_MODES = ("authors", "eval")
 
 
-class WeightsError(RuntimeError):
+class WeightsError(UserError, RuntimeError):
     """Backbone weights that cannot be had or do not fit; the message is one line naming the
     file."""
 
@@ -103,7 +104,7 @@ def read_weights_file(path: str | Path) -> tuple[dict[str, Tensor], str]:
     try:
         content = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch.load raises many types for a file that is not a checkpoint
-        raise WeightsError(f"{path}: not a readable torch checkpoint ({_one_line(err)})") from None
+        raise WeightsError(f"{path}: not a readable torch checkpoint ({load_failure(err)})") from None
     for wrapper in ("model", "state_dict"):
         if isinstance(content, dict) and isinstance(content.get(wrapper), dict):
             content = content[wrapper]
@@ -130,7 +131,7 @@ def fetch_pretrained(name: str) -> Path:
             raise WeightsError(
                 f"{name}: pretrained weights {file_name} are not in {cached.parent} and could "
                 f"not be downloaded from {url} ({_one_line(err)}); put the file there, or set "
-                "weights: <file>") from None
+                "backbone.weights=<file>") from None
     return cached
 
 

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from cdr.errors import DataError
+from cdr.errors import DataError, load_failure
 from cdr.models.convnext import StochasticDepth
 
 #: TF-Lite's input normalisation, (255·x − 127) / 128 for x in [0, 1], as a mean and a std
@@ -334,9 +334,8 @@ def read_weights(path: str | Path) -> dict[str, Tensor]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch.load raises many types for a file that is not a checkpoint
-        text = " ".join(str(err).split())
-        raise DataError(path, f"not a readable torch checkpoint ({type(err).__name__}: "
-                        f"{text[:200]})", "bad_weights") from None
+        raise DataError(path, f"not a readable torch checkpoint ({load_failure(err)})",
+                        "bad_weights") from None
     if not isinstance(state, dict) or not all(isinstance(v, Tensor) for v in state.values()):
         raise DataError(path, "holds no state dict of tensors", "bad_weights")
     return state

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from cdr.data.boxes import COCO_NAMES, DEFAULT_CONF_THRESHOLD, read_labels
 from cdr.data.readers import read_text_lines
 from cdr.errors import DataError
-from cdr.io import atomic_path, atomic_save_npy, atomic_write_json, atomic_write_text
+from cdr.io import atomic_path, atomic_save_npy, atomic_write_json, atomic_write_text, cache_lock
 from cdr.synthetic.detector import detect
 from cdr.synthetic.formats import calib_text, label_lines
 from cdr.synthetic.monodepth import scaled_disparity
@@ -153,6 +153,14 @@ def ensure_dataset(root: Path, params, num_workers: int) -> None:
     node) into `root`, keeping complete frames; a no-op when it is complete."""
     p = check_params(params)
     root = Path(root)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    # beside the root, not in it (a new root must be empty); a second process waits, then
+    # finds the data set complete
+    with cache_lock(root.parent / f".{root.name}.lock", f"the synthetic data set {root}"):
+        _ensure_dataset(root, p, num_workers)
+
+
+def _ensure_dataset(root: Path, p, num_workers: int) -> None:
     plain = as_plain(p)
     _claim(root, plain)
     todo = [i for i in range(p.frames) if not frame_paths(root, i)["label_2"].exists()]

@@ -21,7 +21,8 @@ from cdr.balancing import BalancedSplit, SamplingSpec, balance_pool
 from cdr.classes import CLASS_NAMES, MAJORITY_CLASS
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
-from cdr.io import atomic_write_json
+from cdr.errors import ConfigError
+from cdr.io import atomic_write_json, stable_hash
 from cdr.losses import effective_number_weights
 from cdr.near_miss import NEAR_MISS_STRATEGIES, NearMissScorer
 from cdr.protocol import ProtocolSpec
@@ -30,6 +31,19 @@ from cdr.training.batch import Batch, make_batch, meta_from_table
 from cdr.training.features import FeatureStore
 
 log = logging.getLogger(__name__)
+
+#: a data set without test split lists (every frame pool: kitti_object or kitti_raw without
+#: data.splits) is tested on this fraction of its frames, held out of training
+HELD_OUT_FRACTION = 0.2
+
+
+def held_out_frames(frame_keys, fraction: float = HELD_OUT_FRACTION) -> list[str]:
+    """The test frames of a data set without test split lists: `fraction` of its frames (at
+    least one, never all) with the lowest hash of their frame key. They depend on the frames
+    alone, not on a run's seeds, so every training run and eval.py hold out the same ones."""
+    keys = sorted(set(frame_keys))
+    n = min(max(1, round(fraction * len(keys))), len(keys) - 1)
+    return sorted(sorted(keys, key=stable_hash)[:max(n, 0)])
 
 
 class EpochOrder(Sampler[int]):
@@ -162,6 +176,8 @@ class CDRDataModule(L.LightningDataModule):
         self.output_dir = Path(output_dir) if output_dir else None
         self.test_splits, self.balance = tuple(test_splits), balance
         self.table = None
+        #: where the test objects come from: {"source": "split lists"}, or the held-out frames
+        self.test_set: dict | None = None
         self.balanced: BalancedSplit | None = None
         self.class_weights: np.ndarray | None = None
 
@@ -184,12 +200,23 @@ class CDRDataModule(L.LightningDataModule):
     def _load(self) -> None:
         table = self.table = self.prepared.load_table()
         self.meta = meta_from_table(table)
-        self.pool_index = np.flatnonzero(table["source_split"] == "pool")
-        self.test_rows = np.flatnonzero(np.isin(table["source_split"], self.test_splits))
+        source = table["source_split"]
+        self.test_set = {"source": "split lists"}
+        test_lists = (self.prepared.summary.get("data") or {}).get("test_lists")
+        if len(table) and not test_lists and not (source == "test").any():
+            held = held_out_frames(table["frame_key"])
+            source = np.where(np.isin(table["frame_key"], held), "test", source)
+            self.test_set = {"source": "held-out frames", "fraction": HELD_OUT_FRACTION,
+                             "rule": "lowest hash of the frame key", "frames": held}
+            log.warning("no test split lists: testing on %d of %d frames held out of "
+                        "training (%s; data.splits.test sets a test set)", len(held),
+                        len(set(table["frame_key"])), ", ".join(held))
+        self.pool_index = np.flatnonzero(source == "pool")
+        self.test_rows = np.flatnonzero(np.isin(source, self.test_splits))
         # one uint8 tensor in table order (the cache stores one array per split)
         pool, test = (self.prepared.load_crops(split) for split in ("pool", "test"))
         crops = np.empty((len(table), *pool.shape[1:]), dtype=np.uint8)
-        crops[self.pool_index] = pool
+        crops[table["source_split"] == "pool"] = pool
         crops[table["source_split"] == "test"] = test
         self.crops = torch.from_numpy(crops)
 
@@ -224,12 +251,12 @@ class CDRDataModule(L.LightningDataModule):
     def _check_data(self, pool_cls: np.ndarray) -> None:
         s = self.sampling
         if len(pool_cls) == 0:
-            raise ValueError(f"data: {self.prepared.table_path} has no pool objects to train on")
+            raise ConfigError(f"data: {self.prepared.table_path} has no pool objects to train on")
         if s.strategy != "none" and s.majority_size > len(pool_cls):
-            raise ValueError(f"sampling.majority_size: {s.majority_size} is larger than the "
+            raise ConfigError(f"sampling.majority_size: {s.majority_size} is larger than the "
                              f"pool ({len(pool_cls)} objects)")
         if s.strategy != "none" and not (pool_cls != MAJORITY_CLASS).any():
-            raise ValueError(f"sampling.strategy: {s.strategy} needs minority-class objects; "
+            raise ConfigError(f"sampling.strategy: {s.strategy} needs minority-class objects; "
                              f"the pool of {self.prepared.table_path} has none")
 
     def save_assignment(self, path: Path) -> None:
@@ -298,4 +325,4 @@ class CDRDataModule(L.LightningDataModule):
         return {"train": counts["train"], "valid": counts["valid"],
                 "test": np.bincount(self.meta["cls"][self.test_rows].numpy(),
                                     minlength=len(CLASS_NAMES)).tolist(),
-                "class_weights": self.class_weights.tolist()}
+                "class_weights": self.class_weights.tolist(), "test_set": self.test_set}

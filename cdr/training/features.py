@@ -26,13 +26,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from filelock import FileLock
 from tqdm import tqdm
 
 from cdr.augment import augment_batch, augment_generator, augmentation_eligible
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
-from cdr.io import atomic_save_npy, atomic_write_json, stable_hash
+from cdr.io import atomic_save_npy, atomic_write_json, cache_lock, stable_hash
 from cdr.seeds import derived_seed
 
 log = logging.getLogger(__name__)
@@ -84,7 +83,7 @@ def feature_store(prepared: Prepared, net, *, views: int = 1, augment: bool = Tr
         raise ValueError(f"aug_views: must be >= 1, got {views}")
     path = prepared.crops_dir / f"features-{store_key(prepared, net, views, augment, seed)}"
     path.mkdir(parents=True, exist_ok=True)
-    with FileLock(str(path / ".lock")):
+    with cache_lock(path / ".lock", "the fast path's feature store"):
         built = not (path / "done.json").exists()
         if built:
             _build(prepared, net, path, views, augment, seed, resolve_device(device), batch_size,

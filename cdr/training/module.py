@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import pickle
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,10 +13,10 @@ import torch
 
 from cdr.classes import NUM_CLASSES, class_table
 from cdr.data.crops import CropSpec
-from cdr.errors import DataError
+from cdr.errors import DataError, UserError, load_failure
 from cdr.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
 from cdr.metrics import DistanceMetrics, metrics_from_rows, scalars
-from cdr.models.backbone import build_backbone
+from cdr.models.backbone import WeightsError, build_backbone
 from cdr.models.cdr import DEFAULT_WIDTHS, CDRNet
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch
@@ -22,7 +24,7 @@ from cdr.training.batch import Batch
 BACKBONE_PREFIX = "net.backbone."
 
 
-class BackboneMismatch(RuntimeError):
+class BackboneMismatch(UserError, RuntimeError):
     """A checkpoint saved without its backbone met a backbone with other weights."""
 
 
@@ -208,3 +210,49 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     if not path.is_file():
         raise DataError(path, "checkpoint file is missing", "missing_checkpoint")
     return path
+
+
+#: what torch.load and Lightning raise for a file that is not a (whole) checkpoint
+_UNREADABLE = (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError,
+               OSError, AttributeError)
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """A checkpoint file's content (tensors memory-mapped); a truncated or foreign file is a
+    DataError naming it."""
+    try:
+        content = torch.load(path, map_location="cpu", mmap=True, weights_only=True)
+    except _UNREADABLE:
+        try:  # read without mmap, whose own errors ("Invalid argument") say less
+            content = torch.load(path, map_location="cpu", weights_only=True)
+        except _UNREADABLE as err:
+            if _is_cut_archive(path):
+                raise DataError(path, f"a truncated or damaged checkpoint ({os.path.getsize(path)} "
+                                "bytes, its zip archive has no end record)",
+                                "bad_checkpoint") from None
+            raise DataError(path, f"not a CDR checkpoint ({load_failure(err)})",
+                            "bad_checkpoint") from None
+    if not isinstance(content, dict) or "state_dict" not in content:
+        raise DataError(path, "not a CDR checkpoint (no state_dict)", "bad_checkpoint")
+    return content
+
+
+def _is_cut_archive(path: str | os.PathLike) -> bool:
+    """A file that starts as a zip archive (torch.save's format) but is no whole one."""
+    with open(path, "rb") as f:
+        return f.read(4) == b"PK\x03\x04" and not zipfile.is_zipfile(path)
+
+
+def load_module(path: str | os.PathLike, map_location="cpu") -> CDRModule:
+    """The CDRModule of a checkpoint file or a run folder (`resolve_checkpoint`); any reason
+    it cannot be loaded is a one-line DataError naming the file."""
+    ckpt = resolve_checkpoint(path)
+    read_checkpoint(ckpt)
+    try:
+        return CDRModule.load_from_checkpoint(ckpt, map_location=map_location)
+    except (WeightsError, BackboneMismatch) as err:
+        # a checkpoint that stores its frozen backbone by identity rebuilds it here
+        raise DataError(ckpt, f"backbone: {err}", "bad_backbone") from None
+    except _UNREADABLE as err:
+        raise DataError(ckpt, f"not a CDR checkpoint ({load_failure(err)})",
+                        "bad_checkpoint") from None

@@ -5,9 +5,19 @@ model_checkpoint:
   monitor: val/loss
   mode: min
   save_top_k: 1
-  # last.ckpt at every epoch end: what resume continues from
-  save_last: true
+  # Lightning's save_last writes last.ckpt only when this callback saves best.ckpt (when the
+  # validation loss improves): last_checkpoint below writes it every epoch instead
+  save_last: false
   auto_insert_metric_name: false
+# last.ckpt at every epoch end, what resume continues from: a checkpoint callback without a
+# monitor keeps the latest epoch only, under one name
+last_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  enable_version_counter: false
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
   monitor: val/loss

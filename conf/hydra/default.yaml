@@ -1,6 +1,8 @@
-# Run and sweep folders under paths.log_dir, named by task and time.
+# Run and sweep folders under paths.log_dir, named by task and time; `resume=<run folder>`
+# goes on in that folder, whose .hydra/ keeps the config and overrides it was started with.
 run:
-  dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}
+  dir: ${cdr_run_dir:${oc.select:resume,null},${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}}
+output_subdir: ${cdr_output_subdir:${oc.select:resume,null}}
 sweep:
   dir: ${paths.log_dir}/${task_name}/multirun/${now:%Y-%m-%d_%H-%M-%S}
   subdir: ${hydra.job.num}

@@ -137,3 +137,12 @@ def test_crops_are_batched_over_frames():
     one = crop_frames(frames[1:], boxes[2:], torch.zeros(1, dtype=torch.long), CropSpec())
     assert torch.equal(both[2], one[0])
     assert not torch.equal(both[0], both[2])  # same box, other frame
+
+
+def test_cfactor_is_bounded_to_the_frame():
+    # issue 15: cfactor=10 wrote 481 MB of crops for 48 objects without a word; λc = 1 is a
+    # crop as high as the working frame, 2 * ceil(1.0 * 187 / 2) = 188 px
+    assert CropSpec(cfactor=1.0).side == 188
+    for bad in (10.0, 1.01, 0.0, -0.3, float("nan")):
+        with pytest.raises(ValueError, match=r"^cfactor: must be in \(0, 1\], got"):
+            CropSpec(cfactor=bad)

@@ -239,3 +239,40 @@ def test_predict_config_errors_name_the_key_or_file(tmp_path):
     (tmp_path / "text.ckpt").write_text("not a checkpoint")
     with pytest.raises(DataError, match="text.ckpt: not a CDR checkpoint"):
         Predictor.load(tmp_path / "text.ckpt")
+
+
+def test_calib_and_fx_together_are_refused(tmp_path):
+    # issue 15: both were accepted silently (which one wins?)
+    cfg = {"ckpt": str(tmp_path / "none.ckpt"), "images": str(tmp_path), "detections": None,
+           "labels": None, "boxes": None, "conf_threshold": 0.8, "calib": "calib.txt",
+           "fx": 700.0, "fy": None, "out": str(tmp_path / "out"), "draw": True,
+           "device": "cpu", "threads": None}
+    with pytest.raises(ConfigError, match=r"^calib, fx: give one source of focal lengths"):
+        predict_from_config(OmegaConf.create(cfg))
+
+
+def test_predict_exits_non_zero_when_nothing_is_written_and_strict_on_any_problem(
+        trained_ckpt, kitti_object_root, tmp_path):
+    # issue 15: exit code 0 though no frame was written
+    split = kitti_object_root / "training"
+    images = tmp_path / "images"
+    images.mkdir()
+    (images / "notimage.png").write_text("this is text")
+
+    def predict(*args):
+        cmd = [sys.executable, str(ROOT / "predict.py"), f"ckpt={trained_ckpt}",
+               f"images={images}", f"labels={split / 'label_2'}", f"calib={split / 'calib'}",
+               f"out={tmp_path / 'out'}", f"paths.log_dir={tmp_path / 'logs'}", "threads=1",
+               *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+    nothing = predict()
+    assert nothing.returncode == 1, nothing.stderr[-2000:]
+    assert nothing.stderr.splitlines()[-1].startswith("error: images: no frame written (1 images")
+    # one good frame, and 19 label files without an image: written, but problems
+    shutil.copy(split / "image_2" / "000000.png", images)
+    (images / "notimage.png").unlink()
+    strict = predict("strict=true")
+    assert strict.returncode == 1, strict.stderr[-2000:]
+    assert strict.stderr.splitlines()[-1].startswith("error: strict: 19 problems (")
+    assert (tmp_path / "out" / "000000.json").is_file()

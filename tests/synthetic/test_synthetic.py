@@ -194,6 +194,37 @@ def test_restart_keeps_complete_frames_and_finishes_the_rest(tmp_path):
     assert (root / "ImageSets" / "test.txt").exists()
 
 
+
+def test_two_generations_at_once_make_each_frame_once(tmp_path, monkeypatch, capfd):
+    # issue 15: two jobs generating one data set at once both did all the work
+    from concurrent.futures import ThreadPoolExecutor
+    from threading import Barrier, Lock
+
+    from cdr.synthetic import dataset
+
+    made, count = [], Lock()
+    generate = dataset._Generate.__call__
+
+    def counted(self, i):
+        with count:
+            made.append(i)
+        return generate(self, i)
+
+    monkeypatch.setattr(dataset._Generate, "__call__", counted)
+    root, params, start = tmp_path / "s", preset_params(frames=2), Barrier(2)
+
+    def job():
+        start.wait()
+        ensure_dataset(root, params, num_workers=0)
+
+    with ThreadPoolExecutor(2) as pool:
+        for done in [pool.submit(job) for _ in range(2)]:
+            done.result()
+    assert sorted(made) == [0, 1]
+    assert f"waiting for {tmp_path / '.s.lock'} (another process is building the synthetic " \
+           f"data set {root})" in capfd.readouterr().err
+
+
 WORKERS_AFTER_OPENCV = """
 import cv2, numpy as np, sys
 from pathlib import Path

@@ -143,7 +143,8 @@ def test_data_dependent_checks_name_the_key(synthetic_tiny):
     ("datamodule.batch_size=0", r"^datamodule.batch_size: must be >= 1"),
     ("datamodule.num_workers=-2", r"^datamodule.num_workers: must be >= 0"),
     ("beta=1.5", r"^beta: must be in \[0, 1\)"),
-    ("cfactor=-0.3", r"^crop.cfactor: must be > 0"),
+    ("cfactor=-0.3", r"^crop.cfactor: must be in \(0, 1\]"),
+    ("cfactor=10", r"^crop.cfactor: must be in \(0, 1\], got 10"),
     ("loss.name=huber", r"^loss.name: must be one of"),
     ("data.boxes=lidar", r"^data.boxes: must be one of"),
 ])
