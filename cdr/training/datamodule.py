@@ -33,15 +33,16 @@ from cdr.training.features import FeatureStore
 log = logging.getLogger(__name__)
 
 #: a data set without test split lists (every frame pool: kitti_object or kitti_raw without
-#: data.splits) is tested on this fraction of its frames, held out of training
+#: data.splits) is tested on this fraction of its frames (raw layout: of its drives, whose
+#: neighbouring frames are near copies), held out of training
 HELD_OUT_FRACTION = 0.2
 
 
-def held_out_frames(frame_keys, fraction: float = HELD_OUT_FRACTION) -> list[str]:
-    """The test frames of a data set without test split lists: `fraction` of its frames (at
-    least one, never all) with the lowest hash of their frame key. They depend on the frames
+def held_out_keys(keys, fraction: float = HELD_OUT_FRACTION) -> list[str]:
+    """The test frames (or drives) of a data set without test split lists: `fraction` of
+    them (at least one, never all) with the lowest hash of their key. They depend on the data
     alone, not on a run's seeds, so every training run and eval.py hold out the same ones."""
-    keys = sorted(set(frame_keys))
+    keys = sorted(set(keys))
     n = min(max(1, round(fraction * len(keys))), len(keys) - 1)
     return sorted(sorted(keys, key=stable_hash)[:max(n, 0)])
 
@@ -204,13 +205,15 @@ class CDRDataModule(L.LightningDataModule):
         self.test_set = {"source": "split lists"}
         test_lists = (self.prepared.summary.get("data") or {}).get("test_lists")
         if len(table) and not test_lists and not (source == "test").any():
-            held = held_out_frames(table["frame_key"])
-            source = np.where(np.isin(table["frame_key"], held), "test", source)
-            self.test_set = {"source": "held-out frames", "fraction": HELD_OUT_FRACTION,
-                             "rule": "lowest hash of the frame key", "frames": held}
-            log.warning("no test split lists: testing on %d of %d frames held out of "
-                        "training (%s; data.splits.test sets a test set)", len(held),
-                        len(set(table["frame_key"])), ", ".join(held))
+            raw = (table["drive"] != "").any()
+            unit, keys = ("drive", table["drive"]) if raw else ("frame", table["frame_key"])
+            held = held_out_keys(keys)
+            source = np.where(np.isin(keys, held), "test", source)
+            self.test_set = {"source": f"held-out {unit}s", "fraction": HELD_OUT_FRACTION,
+                             "rule": f"lowest hash of the {unit} key", "held_out": held}
+            log.warning("no test split lists: testing on %d of %d %ss held out of training "
+                        "(%s; data.splits.test sets a test set)", len(held), len(set(keys)),
+                        unit, ", ".join(held))
         self.pool_index = np.flatnonzero(source == "pool")
         self.test_rows = np.flatnonzero(np.isin(source, self.test_splits))
         # one uint8 tensor in table order (the cache stores one array per split)
