@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from filelock import FileLock
 from tqdm import tqdm
 
 from cdr.classes import CLASS_NAMES
@@ -55,6 +54,7 @@ from cdr.io import (
     atomic_save_npy,
     atomic_write_json,
     atomic_write_text,
+    cache_lock,
     file_hash,
     file_identity,
     stable_hash,
@@ -387,7 +387,7 @@ def prepare(spec: DataSpec, crop: CropSpec) -> Prepared:
     table_dir = data_dir / f"table-{key}"
     table_dir.mkdir(parents=True, exist_ok=True)
     # one lock per settings: the tables of one settings share the saved frame results
-    with FileLock(str(data_dir / f".lock-{settings}")):
+    with cache_lock(data_dir / f".lock-{settings}", f"the object table and crops of {spec.name}"):
         table_path = table_dir / "objects.csv"
         built = not table_path.exists()
         processed, written = [], []

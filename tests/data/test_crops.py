@@ -250,3 +250,12 @@ def test_uint8_resize_is_within_one_level_of_pillow():
     for ours, levels in ((native, 1), (emulated.astype(np.int64), 2)):
         diff = np.abs(ours - pillow)
         assert diff.max() <= levels and 0 < (diff > 0).mean() < 0.005
+
+
+def test_cfactor_is_bounded_to_the_frame():
+    # issue 15: cfactor=10 wrote 481 MB of crops for 48 objects without a word; λc = 1 is a
+    # crop as high as the working frame, 2 * ceil(1.0 * 187 / 2) = 188 px
+    assert CropSpec(cfactor=1.0).side == 188
+    for bad in (10.0, 1.01, 0.0, -0.3, float("nan")):
+        with pytest.raises(ValueError, match=r"^cfactor: must be in \(0, 1\], got"):
+            CropSpec(cfactor=bad)
