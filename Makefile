@@ -51,7 +51,7 @@ test-all: $(STAMP) ## run every test, the slow ones too
 lint: $(STAMP) ## ruff
 	$(PY) -m ruff check cdr tests *.py
 
-train: $(STAMP) ## the demo: synthetic data, a small ConvNeXt trained from scratch (a few minutes on CPU)
+train: $(STAMP) ## the demo: synthetic data, the CDR head on frozen pretrained EfficientNet-Lite0 features (a few minutes on CPU)
 	$(PY) train.py experiment=demo
 
 synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 2.5 GB; make train does it too)

@@ -1,7 +1,7 @@
 """Train and test CDR.
 
     python train.py                                  # the paper's defaults, protocol=authors
-    python train.py experiment=demo                  # synthetic data, small ConvNeXt, CPU minutes
+    python train.py experiment=demo                  # synthetic data, frozen Lite0 features, CPU minutes
     python train.py -m loss=wkld,mse seed=0,1,2,3,4  # a sweep; figures land in the sweep folder
     python train.py resume=<run folder>              # continue a killed run
 """

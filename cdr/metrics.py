@@ -5,7 +5,9 @@ Per class MAE with counts (a class absent from the data is absent from the resul
 0 or NaN in an average); weighted MAE = the plain MAE over all objects; unweighted MAE =
 mean of the per-class MAEs of the present classes; MAE per distance bin [0,10) … [60,70)
 (the authors' bins) and [70, 80]; AbsRel and RMSE. The Monodepth2 baseline gets the same on
-the objects that have a baseline value, with CDR on those same objects beside it. For WKLD,
+the objects that have a baseline value, with CDR on those same objects beside it; the pinhole
+priors (cdr.prior: training-split and KITTI heights) get the same on the same objects as CDR.
+For WKLD,
 σ in metres, the share of objects within 1σ and 2σ, and the Gaussian NLL."""
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import torch
 from torchmetrics import Metric
 
 from cdr.classes import CLASS_NAMES, NUM_CLASSES
+from cdr.prior import PRIOR_NAMES
 
 #: (lo, hi) in metres; the last bin is closed: [70, 80]
 BINS: tuple[tuple[int, int], ...] = tuple((lo, lo + 10) for lo in range(0, 80, 10))
@@ -32,8 +35,8 @@ def distance_bin(target: torch.Tensor) -> torch.Tensor:
     return idx.clamp(max=len(BINS))
 
 
-#: the error sets summed: CDR, the baseline, CDR on the objects that have a baseline
-ERROR_SETS = ("cdr", "baseline", "common")
+#: the error sets summed: CDR, the baseline, CDR on the objects that have a baseline, the priors
+ERROR_SETS = ("cdr", "baseline", "common", *PRIOR_NAMES)
 _SUMS = (("abs_cls", NUM_CLASSES), ("n_cls", NUM_CLASSES), ("abs_bin", len(BINS) + 1),
          ("n_bin", len(BINS) + 1), ("abs_rel", 1), ("sq", 1))
 
@@ -53,9 +56,16 @@ class DistanceMetrics(Metric):
             self.add_state(key, torch.zeros(1, dtype=torch.float64), dist_reduce_fx="sum")
 
     def update(self, pred: torch.Tensor, target: torch.Tensor, cls: torch.Tensor,
-               baseline: torch.Tensor | None = None, sigma: torch.Tensor | None = None) -> None:
+               baseline: torch.Tensor | None = None, sigma: torch.Tensor | None = None,
+               priors: dict[str, torch.Tensor] | None = None) -> None:
+        """`priors`: {"prior": ..., "prior_kitti": ...} distances of the same objects."""
         pred, target = pred.double(), target.double()
         self._add("cdr", pred, target, cls)
+        for name, prior in (priors or {}).items():
+            if name not in PRIOR_NAMES:
+                raise ValueError(f"priors: unknown {name!r}; expected {', '.join(PRIOR_NAMES)}")
+            has = torch.isfinite(prior)
+            self._add(name, prior.double()[has], target[has], cls[has])
         if baseline is not None:
             has = torch.isfinite(baseline)
             self._add("baseline", baseline.double()[has], target[has], cls[has])
@@ -117,6 +127,10 @@ class DistanceMetrics(Metric):
         if baseline["n"]:
             baseline["cdr_on_same_objects"] = self._summary("common")
         out["baseline"] = baseline
+        for name in PRIOR_NAMES:
+            prior = self._summary(name)
+            if prior["n"]:
+                out[name] = prior
         if self.with_sigma and float(self.n_sigma) > 0:
             n = float(self.n_sigma)
             out["sigma"] = {"mean_m": float(self.sigma_sum / n),
@@ -127,18 +141,20 @@ class DistanceMetrics(Metric):
 
 
 def metrics_from_rows(rows: dict[str, torch.Tensor], with_sigma: bool) -> dict:
-    """Metrics of prediction rows (prediction, distance, cls, baseline, sigma tensors)."""
+    """Metrics of prediction rows (prediction, distance, cls, baseline, sigma tensors; prior,
+    prior_kitti where present)."""
     # the rows are all there is (under DDP: gathered already), so no synchronisation
     metric = DistanceMetrics(with_sigma=with_sigma, sync_on_compute=False)
     metric.update(rows["prediction"], rows["distance"], rows["cls"], rows["baseline"],
-                  rows["sigma"] if with_sigma else None)
+                  rows["sigma"] if with_sigma else None,
+                  priors={name: rows[name] for name in PRIOR_NAMES if name in rows})
     return metric.compute()
 
 
 def scalars(results: dict, prefix: str) -> dict[str, float]:
     """Flat TensorBoard names of a results dict: `<prefix>/mae_weighted`,
     `<prefix>/mae/<class>`, `<prefix>/mae_bin/<lo>-<hi>`, `<prefix>/baseline/...`,
-    `<prefix>/sigma/...`."""
+    `<prefix>/prior/...`, `<prefix>/prior_kitti/...`, `<prefix>/sigma/...`."""
     out: dict[str, float] = {}
 
     def add(d: dict, p: str) -> None:
@@ -155,6 +171,9 @@ def scalars(results: dict, prefix: str) -> dict[str, float]:
     if results.get("baseline", {}).get("n"):
         add(results["baseline"], f"{prefix}/baseline")
         out[f"{prefix}/baseline/count"] = results["baseline"]["n"]
+    for name in PRIOR_NAMES:
+        if results.get(name, {}).get("n"):
+            add(results[name], f"{prefix}/{name}")
     for key, value in results.get("sigma", {}).items():
         out[f"{prefix}/sigma/{key}"] = value
     return out

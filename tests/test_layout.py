@@ -14,7 +14,7 @@ RANKS = [
     {"cdr.data"},
     {"cdr.synthetic"},
     {"cdr.models"},
-    {"cdr.losses", "cdr.metrics", "cdr.augment", "cdr.ssim", "cdr.balancing", "cdr.near_miss"},
+    {"cdr.losses", "cdr.metrics", "cdr.prior", "cdr.augment", "cdr.ssim", "cdr.balancing", "cdr.near_miss"},
     {"cdr.training"},
     {"cdr.inference"},
     {"cdr.experiment"},

@@ -1,10 +1,13 @@
 """Response speed of CDR against Monodepth2 (the paper's §3.3; docs/method.md §21: "about 10× faster"), end to end
 and network alone, in one process.
 
-    python -m cdr.bench.speed [--threads 1] [--json PATH] [--device cpu|cuda] [--quick]
+    python -m cdr.bench.speed [--backbone convnext_small] [--input-size PX] [--threads 1]
+                              [--json PATH] [--device cpu|cuda] [--quick]
 
 - CDR end to end: a 1242×375 uint8 frame and N boxes in, distances out on the host: resize to
-  621×187, crops, ConvNeXt-Small (the paper's backbone), regression block, heads, decoder
+  621×187, crops, the backbone (`--backbone`: any preset of conf/backbone, default the paper's
+  ConvNeXt-Small; `--input-size`: crops resized to it first, as `backbone.input_size`;
+  `--taps`: an EfficientNet-Lite's feature taps), regression block, heads, decoder
   (`cdr.inference.predictor.FrameDistances`, the predictor's path).
 - Monodepth2 end to end: the same frame resized to 1024×320 (the same antialiased bicubic
   filter; the authors used PIL's LANCZOS), ResNet-18 encoder and depth decoder, the sigmoid
@@ -292,6 +295,13 @@ def main(argv: list[str] | None = None) -> None:
     from cdr.models.cdr import CDRNet
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backbone", default="convnext_small",
+                        help="a backbone preset (convnext_tiny|small|base, efficientnet_lite0|1|2)")
+    parser.add_argument("--input-size", type=int, default=None,
+                        help="crops resized to this side before the backbone (default: the "
+                             "crop side)")
+    parser.add_argument("--taps", nargs="+", default=None,
+                        help="EfficientNet-Lite feature taps (default: stage5 stage6 head)")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads (fixed)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--repeats", type=int, default=7)
@@ -310,12 +320,15 @@ def main(argv: list[str] | None = None) -> None:
     device = torch.device(args.device)
     where = (torch.cuda.get_device_name(device) if device.type == "cuda"
              else platform.processor() or platform.machine())
-    net = CDRNet(build_backbone("convnext_small")).eval().to(device)
+    backbone = build_backbone(args.backbone, input_size=args.input_size, taps=args.taps)
+    net = CDRNet(backbone).eval().to(device)
+    input_side = backbone.input_size or net.crop.side
     md2 = Monodepth2().eval().to(device)
     compile_problem = "left out (--no-compile)" if args.no_compile else compile_works(device)
     settings = [BASE] if args.quick else settings_for(device, compile_problem is None)
     repeats, warmup = (3, 1) if args.quick else (args.repeats, args.warmup)
-    print(f"CDR (ConvNeXt-Small, {net.crop.side}px crops) vs Monodepth2 (ResNet-18, "
+    print(f"CDR ({args.backbone}, {net.crop.side}px crops at {input_side}px, {backbone.out_dim}-d "
+          f"features) vs Monodepth2 (ResNet-18, "
           f"{INPUT_SIZE[0]}x{INPUT_SIZE[1]}) on a {NOMINAL_SIZE[0]}x{NOMINAL_SIZE[1]} frame; "
           f"{device} ({where}), {args.threads} threads, torch {torch.__version__}; median of "
           f"{repeats} after {warmup} warm-up" + (f"; compile: {compile_problem}"
@@ -325,11 +338,14 @@ def main(argv: list[str] | None = None) -> None:
     report = {"device": str(device), "device_name": where, "threads": args.threads,
               "torch": torch.__version__, "repeats": repeats, "warmup": warmup,
               "frame_size": list(NOMINAL_SIZE), "monodepth2_input": list(INPUT_SIZE),
-              "crop_side": net.crop.side, "compile": compile_problem or "ok",
+              "crop_side": net.crop.side, "backbone": args.backbone, "input_size": input_side,
+              "taps": None if backbone.taps is None else list(backbone.taps),
+              "features": backbone.out_dim, "compile": compile_problem or "ok",
               "base": BASE.name, "ratio": {n: v["ratio"] for n, v in base["end_to_end"].items()},
               "ratio_cpu_time": {n: v["ratio_cpu_time"] for n, v in base["end_to_end"].items()},
               "effects": effects(results), "results": results}
-    print("ratio CDR / Monodepth2 end to end (" + BASE.name + "): " + ", ".join(
+    print(f"ratio CDR ({args.backbone} at {input_side}px) / Monodepth2 end to end ("
+          + BASE.name + "): " + ", ".join(
         f"N={n}: {r:.2f}" for n, r in report["ratio"].items()))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

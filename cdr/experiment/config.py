@@ -104,7 +104,8 @@ class RunSpec:
     protocol: ProtocolSpec
     prepare: DataSettings
     sampling: SamplingSpec
-    #: CDRModule's keyword arguments but the class weights and the camera (`module_kwargs`)
+    #: CDRModule's keyword arguments but the class weights, the camera and the prior's
+    #: heights (`module_kwargs`)
     module: dict
     #: CDRDataModule's keyword arguments but the prepared data and the two specs
     datamodule: dict
@@ -164,10 +165,12 @@ class RunSpec:
                    datamodule=datamodule, fast_path=bool(cfg.fast_path),
                    aug_views=int(cfg.aug_views), features_seed=int(cfg.features_seed))
 
-    def module_kwargs(self, class_weights, camera: dict | None = None) -> dict:
+    def module_kwargs(self, class_weights, camera: dict | None = None,
+                      prior_heights=None) -> dict:
         """Keyword arguments of CDRModule (every one a saved hyperparameter)."""
         return {**self.module, "class_weights": [float(w) for w in class_weights],
-                "camera": camera}
+                "camera": camera, "prior_heights": None if prior_heights is None
+                else [float(h) for h in prior_heights]}
 
 
 def validate(cfg: DictConfig) -> RunSpec:

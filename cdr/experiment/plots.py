@@ -1,6 +1,7 @@
 """The paper's figures (Figures 3-4): MAE per class and MAE per distance bin for each swept
-setting, bars showing the spread over seeds, the Monodepth2 baseline alongside, and the
-weighted and unweighted average MAE of each series in the top-left corner.
+setting, bars showing the spread over seeds, the reference series alongside (the Monodepth2
+baseline, and the pinhole prior with training-split heights, cdr.prior), and the weighted and
+unweighted average MAE of each series in the top-left corner.
 
 Each plotting function returns the figure and the numbers it drew, so tests can assert on
 what a reader sees rather than on the PNG."""
@@ -16,6 +17,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 BASELINE = "Monodepth2"
+PRIOR = "pinhole prior"
+#: how each reference series is drawn: grey, hatched, no error bars
+REFERENCE_STYLE = {BASELINE: {"color": "0.6", "hatch": "//"},
+                   PRIOR: {"color": "0.85", "hatch": "\\\\"}}
 
 
 @dataclass
@@ -31,12 +36,15 @@ class Series:
 
 
 def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: str,
-             baseline: Series | None = None):
-    """Grouped bars: one group per category, one bar per series (+ the baseline).
+             baseline: Series | None = None, prior: Series | None = None):
+    """Grouped bars: one group per category, one bar per series (+ the baseline and the prior,
+    the reference series: hatched grey, no error bars).
 
     Returns (figure, drawn) with drawn = {series name: {category: value}} for the bars that
     were drawn (a category a series has no value for is left out, never drawn as 0)."""
-    everything = series + ([baseline] if baseline is not None else [])
+    styles = {id(r): REFERENCE_STYLE[key] for r, key in ((baseline, BASELINE), (prior, PRIOR))
+              if r is not None}
+    everything = series + [r for r in (baseline, prior) if r is not None]
     fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(categories) + 2), 4.2))
     width = 0.8 / max(1, len(everything))
     drawn: dict[str, dict[str, float]] = {}
@@ -47,10 +55,10 @@ def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: st
                 xs.append(i + (k - (len(everything) - 1) / 2) * width)
                 heights.append(s.mean[cat])
                 errs.append(s.spread.get(cat, 0.0))
-        is_baseline = s is baseline
-        ax.bar(xs, heights, width, yerr=None if is_baseline else errs, capsize=3,
-               label=s.name, color="0.6" if is_baseline else None,
-               hatch="//" if is_baseline else None, edgecolor="0.3" if is_baseline else None)
+        style = styles.get(id(s))
+        ax.bar(xs, heights, width, yerr=None if style else errs, capsize=3,
+               label=s.name, color=style["color"] if style else None,
+               hatch=style["hatch"] if style else None, edgecolor="0.3" if style else None)
         drawn[s.name] = dict(zip([c for c in categories if c in s.mean
                                   and np.isfinite(s.mean[c])], heights))
     ax.set_xticks(range(len(categories)), categories, rotation=30 if len(categories) > 6 else 0)
@@ -58,6 +66,7 @@ def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: st
     ax.set_ylabel("MAE (m)")
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
+    # the baseline is one set of numbers; the prior's heights are fitted per run (seed)
     lines = [f"{s.name}: weighted {s.weighted[0]:.2f}"
              + (f" ± {s.weighted[1]:.2f}" if s is not baseline else "")
              + f", unweighted {s.unweighted[0]:.2f}"

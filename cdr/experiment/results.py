@@ -6,13 +6,14 @@ metrics.json, schema version 1:
                     mae_unweighted, abs_rel, rmse, per_class {name: {mae, count}}, per_bin
                     {"lo-hi": {mae, count}}, baseline {... on the objects that have one, with
                     cdr_on_same_objects}, sigma {mean_m, within_1sigma, within_2sigma, nll}
-                    (WKLD only)
+                    (WKLD only), prior and prior_kitti {... the pinhole priors on the same
+                    objects: training-split and KITTI heights, cdr.prior}
     by_split        the same per test split list when the test set has several (e.g. the
                     Eigen test frames alone: "eigen/test_files.txt")
     run             seed, protocol, config overrides, git commit, package versions, and
                     whatever the caller adds (checkpoint, data set, timings)
-predictions.csv: object_id, cls, class, distance, prediction, sigma, baseline (metres; empty
-where not applicable)."""
+predictions.csv: object_id, cls, class, distance, prediction, sigma, baseline, prior,
+prior_kitti (metres; empty where not applicable)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from cdr import PROJECT_ROOT
 from cdr.classes import CLASS_NAMES
 from cdr.io import atomic_write_json, atomic_write_text
 from cdr.metrics import metrics_from_rows
+from cdr.prior import PRIOR_NAMES
 
 SCHEMA_VERSION = 1
 PACKAGES = ("cdr", "torch", "lightning", "torchmetrics", "hydra-core", "omegaconf", "numpy",
@@ -81,12 +83,13 @@ def write_results(out_dir: str | Path, metrics: dict, rows: dict[str, torch.Tens
 def format_predictions(rows: dict[str, torch.Tensor]) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["object_id", "cls", "class", "distance", "prediction", "sigma", "baseline"])
+    columns = [k for k in ("distance", "prediction", "sigma", "baseline", *PRIOR_NAMES)
+               if k in rows]
+    writer.writerow(["object_id", "cls", "class", *columns])
     for i in range(len(rows["object_id"])):
         c = int(rows["cls"][i])
         writer.writerow([int(rows["object_id"][i]), c, CLASS_NAMES[c],
-                         *(_num(rows[k][i]) for k in ("distance", "prediction", "sigma",
-                                                      "baseline"))])
+                         *(_num(rows[k][i]) for k in columns)])
     return buf.getvalue()
 
 

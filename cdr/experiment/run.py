@@ -139,7 +139,8 @@ def train(cfg: DictConfig) -> float:
                                output_dir=out if writer else None)
     datamodule.setup("fit")  # balancing and class weights, before the model is built
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    model = CDRModule(**spec.module_kwargs(datamodule.class_weights, datamodule.camera()))
+    model = CDRModule(**spec.module_kwargs(datamodule.class_weights, datamodule.camera(),
+                                           datamodule.prior_heights()))
     if spec.fast_path:
         clock = time.time()
         store = datamodule.features = features(spec, prepared, model.net)
@@ -163,10 +164,27 @@ def train(cfg: DictConfig) -> float:
             "balancing": datamodule.describe(), "fast_path": bool(cfg.fast_path),
             "timings": timings, "wall_time_s": time.time() - started})
         log_hparams(trainer, cfg, model.test_results, metric)
-        log.info("test: weighted MAE %.3f m, unweighted %.3f m (%d objects); results in %s",
-                 model.test_results["mae_weighted"], model.test_results["mae_unweighted"],
-                 model.test_results["n"], out / "metrics.json")
+        log.info("test: %s; results in %s", side_by_side(model.test_results),
+                 out / "metrics.json")
     return metric
+
+
+def side_by_side(results: dict) -> str:
+    """One line: the model's weighted (unweighted) test MAE beside the pinhole priors' on the
+    same objects and Monodepth2's on its objects (with the model's on those)."""
+    def mae(r: dict) -> str:
+        return f"{r['mae_weighted']:.3f} m ({r['mae_unweighted']:.3f} m unweighted)"
+
+    parts = [f"CDR {mae(results)} on {results['n']} objects"]
+    for key, label in (("prior", "pinhole prior, training heights"),
+                       ("prior_kitti", "pinhole prior, KITTI heights")):
+        if results.get(key, {}).get("n"):
+            parts.append(f"{label} {mae(results[key])}")
+    baseline = results.get("baseline", {})
+    if baseline.get("n"):
+        parts.append(f"Monodepth2-like {mae(baseline)} on its {baseline['n']} objects (CDR "
+                     f"{baseline['cdr_on_same_objects']['mae_weighted']:.3f} m on them)")
+    return "weighted MAE: " + " | ".join(parts)
 
 
 def fit(cfg: DictConfig, trainer: L.Trainer, model: CDRModule,
@@ -275,6 +293,5 @@ def evaluate(cfg: DictConfig) -> dict:
     write_test_results(out, model, prepared, run={
         "checkpoint": str(ckpt), "data": {"name": cfg.data.name, "table": str(prepared.table_path)},
         "split": cfg.split, "overrides": overrides()})
-    log.info("weighted MAE %.3f m over %d objects; results in %s",
-             model.test_results["mae_weighted"], model.test_results["n"], out / "metrics.json")
+    log.info("%s; results in %s", side_by_side(model.test_results), out / "metrics.json")
     return model.test_results

@@ -2,10 +2,13 @@
 
 After `python train.py -m <axis>=a,b seed=0,1,2,3,4` the sweep folder gets:
 - `classwise.png`: MAE per class for each swept value, bars = mean over seeds with the
-  sample standard deviation (ddof = 1) as error bars, the Monodepth2 baseline alongside;
+  sample standard deviation (ddof = 1) as error bars, the Monodepth2 baseline and the pinhole
+  prior (training-split heights, the mean over every job: its heights are fitted per run)
+  alongside;
 - `distancewise.png`: MAE per distance bin, same series;
   both with each series' weighted and unweighted MAE (mean ± std) in the top-left corner;
-- `sweep_results.csv` / `sweep_results.md`: mean ± std over seeds, with counts;
+- `sweep_results.csv` / `sweep_results.md`: mean ± std over seeds, with counts, and rows for
+  the baseline and both pinhole priors (training-split and KITTI heights);
 - `sweep_summary.json`: the jobs, which failed and why;
 - `tensorboard/`: both figures as TensorBoard images.
 
@@ -28,7 +31,7 @@ import numpy as np
 import yaml
 
 from cdr.classes import CLASS_NAMES
-from cdr.experiment.plots import BASELINE, Series, bar_plot
+from cdr.experiment.plots import BASELINE, PRIOR, Series, bar_plot
 from cdr.io import atomic_path, atomic_write_json, atomic_write_text
 from cdr.metrics import BINS, bin_name
 
@@ -37,6 +40,8 @@ log = logging.getLogger(__name__)
 #: overrides that distinguish repeats, not settings
 REPEAT_KEYS = ("seed",)
 BIN_NAMES = [bin_name(lo, hi) for lo, hi in BINS]
+#: table names of the priors' rows (metrics.json keys prior, prior_kitti)
+PRIOR_ROWS = {"prior": f"{PRIOR} (training heights)", "prior_kitti": f"{PRIOR} (KITTI heights)"}
 
 
 @dataclass
@@ -61,6 +66,7 @@ class SweepSummary:
     distancewise: dict[str, dict[str, float]] = field(default_factory=dict)
     series: list[Series] = field(default_factory=list)
     baseline: Series | None = None
+    prior: Series | None = None
     figures: list[Path] = field(default_factory=list)
 
     @property
@@ -133,15 +139,23 @@ def collect(sweep_dir: str | Path) -> SweepSummary:
             series = [_series(name, runs, kind) for name, runs in groups.items() if runs]
             baseline = (_series(BASELINE, [first["baseline"]], kind)
                         if first["baseline"].get("n") else None)
+            priors = {key: _series(name, runs, kind)
+                      for key, name in PRIOR_ROWS.items()
+                      if (runs := [m[key] for m in finished if m.get(key, {}).get("n")])}
             present = [c for c in categories if any(c in x.mean for x in series)]
-            fig, drawn = bar_plot(series, present, title, xlabel, baseline)
+            prior = priors.get("prior")
+            if prior is not None:
+                prior = Series(PRIOR, prior.mean, prior.spread, prior.weighted,
+                               prior.unweighted, prior.n_runs)
+            fig, drawn = bar_plot(series, present, title, xlabel, baseline, prior)
             with atomic_path(sweep_dir / png) as tmp:
                 fig.savefig(tmp, format="png", dpi=120)
             _tensorboard_figure(sweep_dir, f"sweep/{png[:-4]}", fig)
             summary.figures.append(sweep_dir / png)
-            plotted[kind] = (series, baseline, present, drawn)
+            plotted[kind] = (series, baseline, present, drawn, priors)
         summary.classwise, summary.distancewise = plotted["class"][3], plotted["bin"][3]
         summary.series, summary.baseline = plotted["class"][0], plotted["class"][1]
+        summary.prior = plotted["class"][4].get("prior")
         _write_table(summary, first, plotted)
     atomic_write_json(sweep_dir / "sweep_summary.json", {
         "swept": keys, "figures": [str(p) for p in summary.figures],
@@ -166,16 +180,18 @@ def _fmt(series: Series, cat: str | None = None) -> str:
 
 
 def _write_table(summary: SweepSummary, first: dict, plotted: dict) -> None:
-    """Rows: series (mean ± sample std over seeds), the baseline and the test-object counts;
-    columns: weighted and unweighted MAE, per class, per bin."""
-    class_series, class_base, classes, _ = plotted["class"]
-    bin_series, bin_base, _, _ = plotted["bin"]
+    """Rows: series (mean ± sample std over seeds), the baseline, the priors (mean ± std over
+    every job) and the test-object counts; columns: weighted and unweighted MAE, per class,
+    per bin."""
+    class_series, class_base, classes, _, class_priors = plotted["class"]
+    bin_series, bin_base, _, _, bin_priors = plotted["bin"]
     header = (["series", "runs", "mae_weighted", "mae_unweighted"]
               + [f"mae/{c}" for c in classes] + [f"mae_bin/{b}" for b in BIN_NAMES])
     rows = []
     pairs = list(zip(class_series, bin_series))
     if class_base is not None:
         pairs.append((class_base, bin_base))
+    pairs += [(class_priors[key], bin_priors[key]) for key in PRIOR_ROWS if key in class_priors]
     for cs, bs in pairs:
         unweighted = Series(cs.name, {}, {}, cs.unweighted, cs.unweighted)
         name = (f"{BASELINE} (on its {first['baseline']['n']} objects)" if cs.name == BASELINE

@@ -1,5 +1,6 @@
-"""The CDR network (docs/method.md §12): preprocessing block -> ConvNeXt -> regression block
--> output and uncertainty heads -> decoder.
+"""The CDR network (docs/method.md §12): preprocessing block -> backbone (ConvNeXt or
+EfficientNet-Lite, which resizes and normalises its own input) -> regression block -> output
+and uncertainty heads -> decoder.
 
 One forward serves every path: frames and pixel boxes (prediction, export), crops from the
 cache (the exact training path), or precomputed backbone features (the fast path)."""
@@ -15,8 +16,6 @@ from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_frames, norm_sizes_for
 from cdr.models.backbone import Backbone
 from cdr.models.decoders import build_decoder
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 #: the paper's regression block after the 768-d features
 DEFAULT_WIDTHS = (512, 256, 128, 64, 32)
 #: standard deviation of the uncertainty head's initial weights
@@ -45,10 +44,9 @@ class RegressionBlock(nn.Module):
 class CDRNet(nn.Module):
     def __init__(self, backbone: Backbone, decoder: str = "base",
                  widths: Sequence[int] = DEFAULT_WIDTHS, crop: CropSpec | None = None,
-                 normalize: bool = False, channels_last: bool = True):
+                 channels_last: bool = True):
         super().__init__()
         self.crop = crop or CropSpec()
-        self.normalize = bool(normalize)
         self.channels_last = bool(channels_last)
         self.backbone = backbone
         self.regression = RegressionBlock(backbone.out_dim, tuple(widths))
@@ -58,9 +56,11 @@ class CDRNet(nn.Module):
         #: α, a log-variance; no bias, N(0, 1e-4) weights (docs/method.md §12)
         self.uncertainty_head = nn.Linear(self.regression.out_dim, 1, bias=False)
         nn.init.normal_(self.uncertainty_head.weight, mean=0.0, std=SIGMA_INIT_STD)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
-                             persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    @property
+    def normalize(self) -> bool:
+        """Whether the backbone normalises its input (it owns the normalisation)."""
+        return self.backbone.normalize
 
     # --- the blocks -------------------------------------------------------------------------
 
@@ -71,11 +71,9 @@ class CDRNet(nn.Module):
         return crop_frames(frames, boxes, frame_index, self.crop, frame_sizes)
 
     def embed(self, crops: torch.Tensor) -> torch.Tensor:
-        """Crops (uint8, or float in [0, 1]) -> backbone features (B, C). ImageNet
-        normalisation only with `normalize` ([clean]); [authors] feed [0, 1] pixels."""
+        """Crops (uint8, or float in [0, 1]) -> backbone features (B, C); the backbone resizes
+        and normalises them its own way."""
         x = crops.float() / 255 if crops.dtype == torch.uint8 else crops
-        if self.normalize:
-            x = (x - self.mean) / self.std
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.backbone(x)
@@ -125,6 +123,7 @@ class CDRNet(nn.Module):
         """What prediction needs to rebuild and use this network (stored in checkpoints)."""
         return {"crop": self.crop.as_dict(), "working_size": list(self.crop.working_size),
                 "crop_side": self.crop.side, "normalize": self.normalize,
+                "backbone": self.backbone.describe(),
                 "nominal_size": list(NOMINAL_SIZE),
                 "decoder": type(self.decoder).__name__, "widths": [
                     m.out_features for m in self.regression.layers if isinstance(m, nn.Linear)]}

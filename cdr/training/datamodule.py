@@ -24,6 +24,7 @@ from cdr.device import resolve_device
 from cdr.io import atomic_write_json
 from cdr.losses import effective_number_weights
 from cdr.near_miss import NEAR_MISS_STRATEGIES, NearMissScorer
+from cdr.prior import fit_heights
 from cdr.protocol import ProtocolSpec
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch, make_batch, meta_from_table
@@ -292,6 +293,14 @@ class CDRDataModule(L.LightningDataModule):
         size = self.meta["frame_size"][rows].float()
         return {"fx_norm": float((self.meta["fx"][rows] / size[:, 0]).median()),
                 "fy_norm": float((self.meta["fy"][rows] / size[:, 1]).median())}
+
+    def prior_heights(self) -> list[float]:
+        """The pinhole prior's per-class heights, fitted on the training split's originals
+        (oversampled copies left out; cdr.prior.fit_heights)."""
+        rows = torch.as_tensor(self.train_rows[~self.balanced.train_is_copy])
+        box = self.meta["box"][rows]
+        return fit_heights(self.meta["distance"][rows].numpy(), (box[:, 3] - box[:, 1]).numpy(),
+                           self.meta["fy"][rows].numpy(), self.meta["cls"][rows].numpy())
 
     def describe(self) -> dict:
         counts = self.balanced.report["counts"]

@@ -14,7 +14,8 @@ K fixed draws instead of a fresh one every epoch.
 
 The store lives beside the crop cache, under a key of everything it depends on (the crop
 cache, the backbone's weights hash, the input normalisation, memory format, views, train
-mode, augmentation and its seed, code version), built once under a file lock and reused by
+mode, augmentation and its seed, code version, and the backbone's input size and feature taps
+where they are set), built once under a file lock and reused by
 every run and sweep job."""
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def store_key(prepared: Prepared, net, views: int, augment: bool, seed: int) -> 
         "crops": prepared.crops_dir.name, "weights": backbone.weights_hash,
         "normalize": net.normalize, "channels_last": net.channels_last, "views": views,
         "stochastic_depth": _stochastic_depth(net), "augment": augment, "seed": seed,
-        "version": FEATURE_CODE_VERSION})
+        "version": FEATURE_CODE_VERSION, **backbone.key_settings()})
 
 
 def _stochastic_depth(net) -> bool:
@@ -187,6 +188,7 @@ def _build(prepared: Prepared, net, path: Path, views: int, augment: bool, seed:
     atomic_write_json(path / "done.json", {
         "views": views, "stochastic_depth": stochastic, "augment": augment, "seed": seed,
         "weights_hash": backbone.weights_hash, "normalize": net.normalize,
+        **backbone.key_settings(),
         "crops": prepared.crops_dir.name, "rows": len(table),
         "with_train_views": with_train})
     for part in path.glob("view-*.npy"):

@@ -16,6 +16,7 @@ from cdr.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
 from cdr.metrics import DistanceMetrics, metrics_from_rows, scalars
 from cdr.models.backbone import build_backbone
 from cdr.models.cdr import DEFAULT_WIDTHS, CDRNet
+from cdr.prior import kitti_heights, prior_distance
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch
 
@@ -38,6 +39,9 @@ class CDRModule(L.LightningModule):
         backbone is stored as its identity (weights hash and source) and re-attached on load.
     camera: the training data's normalised focal lengths {"fx_norm": f_x/W, "fy_norm": f_y/H}
         (medians), so prediction can warn about a camera with another field of view.
+    prior_heights: the pinhole prior's per-class heights H_c fitted on the training split
+        (cdr.prior.fit_heights), so every test — eval.py on another data set too — reports
+        the prior of the model's own training data beside it (None: only KITTI's heights).
     """
 
     def __init__(self, backbone: dict, crop: dict, class_weights: Sequence[float],
@@ -45,7 +49,8 @@ class CDRModule(L.LightningModule):
                  widths: Sequence[int] = DEFAULT_WIDTHS, normalize: bool = False,
                  lr: float = 5e-4, save_backbone: bool | str = "auto",
                  channels_last: bool = True, protocol: str = "", beta: float | None = None,
-                 seed: int = 0, camera: dict | None = None):
+                 seed: int = 0, camera: dict | None = None,
+                 prior_heights: Sequence[float] | None = None):
         super().__init__()
         if loss not in LOSS_FUNCTIONS:
             raise ValueError(f"loss: must be one of {sorted(LOSS_FUNCTIONS)}, got {loss!r}")
@@ -53,10 +58,15 @@ class CDRModule(L.LightningModule):
             raise ValueError(f"class_weights: need {NUM_CLASSES} values, got {len(class_weights)}")
         if not lr > 0:
             raise ValueError(f"model.lr: must be > 0, got {lr}")
+        if prior_heights is not None and len(prior_heights) != NUM_CLASSES:
+            raise ValueError(f"prior_heights: need {NUM_CLASSES} values, got "
+                             f"{len(prior_heights)}")
         self.save_hyperparameters(logger=False)
         crop = {k: v for k, v in dict(crop).items() if k in CropSpec.__dataclass_fields__}
-        self.net = CDRNet(build_backbone(**dict(backbone)), decoder=decoder, widths=widths,
-                          crop=CropSpec(**crop), normalize=normalize,
+        # the backbone owns its input normalisation: `normalize` (the protocol's) asks a
+        # ConvNeXt for ImageNet's; an EfficientNet-Lite always takes TF-Lite's
+        self.net = CDRNet(build_backbone(**dict(backbone), normalize=normalize),
+                          decoder=decoder, widths=widths, crop=CropSpec(**crop),
                           channels_last=channels_last)
         self.register_buffer("class_weights", torch.tensor(list(class_weights),
                                                            dtype=torch.float32))
@@ -127,7 +137,18 @@ class CDRModule(L.LightningModule):
         self._test_rows.append({
             "object_id": batch.object_id, "cls": batch.cls, "distance": batch.distance,
             "prediction": pred.detach(), "baseline": batch.baseline,
-            "sigma": sigma if sigma is not None else torch.full_like(pred, float("nan"))})
+            "sigma": sigma if sigma is not None else torch.full_like(pred, float("nan")),
+            **self.priors(batch)})
+
+    def priors(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The pinhole priors of a batch's objects (cdr.prior): with the training heights
+        (NaN when the model has none) and with KITTI's."""
+        box_height = batch.box[:, 3] - batch.box[:, 1]
+        heights = self.hparams.get("prior_heights")
+        return {"prior": (prior_distance(heights, box_height, batch.fy, batch.cls)
+                          if heights is not None
+                          else torch.full_like(batch.distance, float("nan"))),
+                "prior_kitti": prior_distance(kitti_heights(), box_height, batch.fy, batch.cls)}
 
     def on_test_epoch_start(self):
         self._test_rows = []

@@ -18,3 +18,7 @@ weights: null
 freeze: true
 # frozen backbone in training: authors = train mode (stochastic depth on), eval = always eval mode; unfrozen: ignored
 train_mode: ${protocol.train_mode}
+# crops resized to this side (antialiased bilinear) before the backbone; null: the crop side (the paper)
+input_size: null
+# which stages' pooled features are concatenated: null for a ConvNeXt (only its pooled output)
+taps: null

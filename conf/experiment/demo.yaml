@@ -1,14 +1,25 @@
 # @package _global_
-# The demo (`make train`): the synthetic demo data set (generated on first use), a small
-# ConvNeXt trained end to end from scratch (no pretrained weights offline), a few minutes on a
-# 2-core CPU. Everything else is the paper's (protocol=authors, rnd, WKLD, base decoder, β 0.99).
+# The demo (`make train`): the synthetic demo data set (generated on first use) and the CDR head
+# on frozen ImageNet features of EfficientNet-Lite0 (its weights install with the project),
+# computed once through the fast path and reused by later runs; a few minutes on a 2-core CPU.
+# Crops (58 px) are upscaled to 116 px for the backbone, whose stage-5 and stage-6 pooled
+# outputs join the 1280-d head features (1584-d). Everything else is the paper's
+# (protocol=authors: rnd, WKLD, base decoder, β 0.99). The from-scratch ConvNeXt demo:
+# experiment=demo_convnext.
 defaults:
   - override /data: synthetic_demo
-  - override /backbone: convnext_demo
+  - override /backbone: efficientnet_lite0
 
 task_name: demo
-# one thread: fastest for a small network on a small CPU
-threads: 1
+# two threads: the feature store's one pass through Lite0 uses both cores
+threads: 2
+fast_path: true
+backbone:
+  input_size: 116
+  taps: [stage5, stage6, head]
+  # deterministic frozen features (authors' train-mode backbone would store one stochastic-
+  # depth draw per sample and serve it every epoch)
+  train_mode: eval
 sampling:
   # the demo pool has about 2000 cars
   majority_size: 1500

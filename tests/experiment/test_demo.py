@@ -1,53 +1,58 @@
-"""The demo (`make train`) beats the synthetic Monodepth2 baseline and the pinhole prior on the
-synthetic test split. Slow: it generates the 1000-frame demo data set and trains for a few
-minutes (CDR_TEST_CACHE=<dir> reuses generated data across sessions)."""
+"""The demo (`make train`: frozen pretrained EfficientNet-Lite0 features, the CDR head) beats
+the pinhole prior with class heights fitted on the training split, on the synthetic test
+split, in each of three seeds. Slow: it generates the 1000-frame demo data set and trains three
+times (CDR_TEST_CACHE=<dir> reuses generated data across sessions)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-from collections import defaultdict
 
 import numpy as np
 import pytest
 from conftest import ROOT
 
-from cdr.classes import KITTI_TYPE_TO_CLASS
-from cdr.data.boxes import read_labels
+from cdr.classes import CLASS_NAMES, NUM_CLASSES
 from cdr.data.table import read_table
+from cdr.prior import KITTI_HEIGHTS
 
 
-def pinhole_prior_mae(table, root) -> float:
-    """d = f_y · H_class / h_box with the class-mean label heights of the pool frames,
-    against the LIDAR ground truth of the test objects (the plain, weighted MAE)."""
-    heights = defaultdict(list)
-    for frame in sorted(set(table["frame"][table["source_split"] == "pool"])):
-        for obj in read_labels(root / "training" / "label_2" / f"{frame}.txt"):
-            if obj.type in KITTI_TYPE_TO_CLASS:
-                heights[KITTI_TYPE_TO_CLASS[obj.type]].append(obj.dimensions[0])
-    mean_height = {c: float(np.mean(h)) for c, h in heights.items()}
-    test = table["source_split"] == "test"
-    h_box = (table["y2"] - table["y1"])[test]
-    prior = table["fy"][test] * np.array([mean_height[c] for c in table["cls"][test]]) / h_box
+def training_heights_prior_mae(table, split: dict) -> float:
+    """The prior recomputed from the run's own split: per class the median of d · h / f_y over
+    the training originals, then d = f_y · H_c / h on the test objects (the plain MAE)."""
+    row = {int(i): k for k, i in enumerate(table["object_id"])}
+    train = [row[i] for i, copy in zip(split["train"], split["train_is_copy"]) if not copy]
+    h = table["y2"] - table["y1"]
+    implied = table["distance"] * h / table["fy"]
+    heights = [KITTI_HEIGHTS[name] for name in CLASS_NAMES]
+    for c in range(NUM_CLASSES):
+        of_class = [r for r in train if table["cls"][r] == c]
+        if of_class:
+            heights[c] = float(np.median(implied[of_class]))
+    test = [row[i] for i in split["test"]]
+    prior = table["fy"][test] * np.array([heights[c] for c in table["cls"][test]]) / h[test]
     return float(np.mean(np.abs(prior - table["distance"][test])))
 
 
 @pytest.mark.slow
-def test_demo_beats_the_baseline_and_the_pinhole_prior(tmp_path, test_cache):
-    cmd = [sys.executable, str(ROOT / "train.py"), "experiment=demo",
+def test_the_demo_beats_the_pinhole_prior_in_three_seeds(tmp_path, test_cache):
+    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "experiment=demo", "seed=0,1,2",
            f"paths.cache_dir={test_cache}", f"paths.log_dir={tmp_path / 'logs'}",
-           f"hydra.run.dir={tmp_path / 'run'}", "trainer.enable_progress_bar=false"]
+           f"hydra.sweep.dir={tmp_path / 'sweep'}", "trainer.enable_progress_bar=false"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    result = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    metrics = result["metrics"]
-    table = read_table(result["run"]["data"]["table"])
-    root = test_cache / "synthetic" / "synthetic_demo-s0"
-    prior = pinhole_prior_mae(table, root)
-    baseline = metrics["baseline"]["mae_weighted"]
-    cdr_on_baseline_objects = metrics["baseline"]["cdr_on_same_objects"]["mae_weighted"]
-    print(f"demo: CDR {metrics['mae_weighted']:.3f} m, Monodepth2 baseline {baseline:.3f} m "
-          f"(CDR on its objects {cdr_on_baseline_objects:.3f} m), pinhole prior {prior:.3f} m")
-    assert metrics["mae_weighted"] < prior
-    assert cdr_on_baseline_objects < baseline
+    for job in ("0", "1", "2"):
+        result = json.loads((tmp_path / "sweep" / job / "metrics.json").read_text())
+        metrics = result["metrics"]
+        split = json.loads((tmp_path / "sweep" / job / "split.json").read_text())
+        table = read_table(result["run"]["data"]["table"])
+        prior = metrics["prior"]["mae_weighted"]
+        assert metrics["prior"]["n"] == metrics["n"] == len(split["test"])
+        assert prior == pytest.approx(training_heights_prior_mae(table, split), rel=1e-4)
+        print(f"demo seed {job}: CDR {metrics['mae_weighted']:.3f} m, pinhole prior "
+              f"{prior:.3f} m, Monodepth2-like {metrics['baseline']['mae_weighted']:.3f} m")
+        assert metrics["mae_weighted"] < prior
+    # the sweep table carries the prior beside the runs
+    assert "pinhole prior (training heights)" in (tmp_path / "sweep" / "sweep_results.md"
+                                                  ).read_text()

@@ -10,13 +10,21 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import ROOT, compose
 
+from cdr.data.table import read_table
 from cdr.experiment.run import run
 from cdr.experiment.sweep import collect
 
-TINY_RUN = ["experiment=demo", "data=synthetic_tiny", "sampling.majority_size=20",
+TINY_RUN = ["experiment=demo_convnext", "data=synthetic_tiny", "sampling.majority_size=20",
             "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "threads=1"]
+
+
+def table_row(path, object_id: int) -> dict:
+    table = read_table(path)
+    i = int((table["object_id"] == object_id).nonzero()[0][0])
+    return {k: float(table[k][i]) for k in ("fy", "y1", "y2")}
 
 
 def train_cli(args: list[str], tmp_path: Path, cache: Path, env=None):
@@ -35,7 +43,7 @@ def sweep_folder(tmp_path: Path, task: str) -> Path:
 def test_a_sweep_ends_in_figures_and_a_table(tmp_path, test_cache):
     proc = train_cli(["-m", "loss=wkld,mse", *TINY_RUN], tmp_path, test_cache)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    folder = sweep_folder(tmp_path, "demo")
+    folder = sweep_folder(tmp_path, "demo_convnext")
     for name in ("classwise.png", "distancewise.png", "sweep_results.csv", "sweep_results.md"):
         assert (folder / name).stat().st_size > 0
     assert all((folder / job / "metrics.json").is_file() for job in ("0", "1"))
@@ -43,12 +51,17 @@ def test_a_sweep_ends_in_figures_and_a_table(tmp_path, test_cache):
     metrics = json.loads((folder / "0" / "metrics.json").read_text())["metrics"]
     classes = list(metrics["per_class"])
     bins = [b for b, v in metrics["per_bin"].items() if v["count"]]
-    assert list(summary.classwise) == ["loss=wkld", "loss=mse", "Monodepth2"]
+    assert list(summary.classwise) == ["loss=wkld", "loss=mse", "Monodepth2", "pinhole prior"]
     for name, values in summary.classwise.items():
         assert list(values) == [c for c in classes if c in metrics["baseline"]["per_class"]
                                 or name != "Monodepth2"]
     for name, values in summary.distancewise.items():
         assert set(values) <= set(bins) and (name == "Monodepth2" or list(values) == bins)
+    # the prior (training-split heights, fitted per job) is the mean over the jobs
+    other = json.loads((folder / "1" / "metrics.json").read_text())["metrics"]
+    assert summary.classwise["pinhole prior"]["car"] == pytest.approx(
+        (metrics["prior"]["per_class"]["car"]["mae"] + other["prior"]["per_class"]["car"]["mae"])
+        / 2)
     # the drawn bars are the runs' numbers (one seed: mean = that run)
     assert summary.classwise["loss=wkld"]["car"] == pytest.approx(
         metrics["per_class"]["car"]["mae"])
@@ -56,6 +69,7 @@ def test_a_sweep_ends_in_figures_and_a_table(tmp_path, test_cache):
         metrics["baseline"]["per_class"]["car"]["mae"])
     table = (folder / "sweep_results.md").read_text()
     assert "loss=wkld" in table and "Monodepth2" in table and "ddof = 1" in table
+    assert "pinhole prior (training heights)" in table and "pinhole prior (KITTI heights)" in table
 
 
 def test_a_failing_job_does_not_stop_the_figures(tmp_path, test_cache):
@@ -63,7 +77,7 @@ def test_a_failing_job_does_not_stop_the_figures(tmp_path, test_cache):
     proc = train_cli(["-m", "model.widths=[32],[0]", *TINY_RUN], tmp_path, test_cache)
     assert proc.returncode != 0
     assert "job 1 failed: ConfigError: model.widths" in proc.stderr
-    folder = sweep_folder(tmp_path, "demo")
+    folder = sweep_folder(tmp_path, "demo_convnext")
     assert (folder / "0" / "metrics.json").is_file() and (folder / "1" / "failed.json").is_file()
     figures = {p: (folder / p).read_bytes() for p in ("classwise.png", "distancewise.png",
                                                       "sweep_results.csv")}
@@ -74,7 +88,7 @@ def test_a_failing_job_does_not_stop_the_figures(tmp_path, test_cache):
     assert again.returncode == 1
     assert {p: (folder / p).read_bytes() for p in figures} == figures
     summary = collect(folder)
-    assert list(summary.classwise) == ["model.widths=[32]", "Monodepth2"]
+    assert list(summary.classwise) == ["model.widths=[32]", "Monodepth2", "pinhole prior"]
     assert [j.status for j in summary.jobs] == ["finished", "failed"]
 
 
@@ -112,7 +126,7 @@ def test_same_seed_same_metrics_other_seed_others(tmp_path, test_cache):
     assert "git_commit" in saved and "torch" in saved
 
 
-SWEPT = {"demo": [{}], "fig3a": [{"sampling": v} for v in ("rnd", "nm1", "nm2")],
+SWEPT = {"demo": [{}], "demo_convnext": [{}], "fig3a": [{"sampling": v} for v in ("rnd", "nm1", "nm2")],
          "fig3b": [{"loss": v} for v in ("mse", "wkld")],
          "fig3c": [{"cfactor": v} for v in ("0.3", "0.5")],
          "fig4a": [{"decoder": v} for v in ("base", "dummy")],
@@ -124,9 +138,13 @@ def test_every_experiment_composes_and_runs_a_fast_dev_step(experiment, tmp_path
     experiments = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
     assert experiments == sorted(SWEPT)
     for i, values in enumerate(SWEPT[experiment]):
+        # the demo keeps its backbone (Lite0, its weights a core dependency; random init here
+        # to stay fast): its input size and taps are Lite settings
+        backbone = (["backbone.pretrained=false"] if experiment == "demo"
+                    else ["backbone=convnext_demo"])
         cfg = compose("train", [
             f"experiment={experiment}", "debug=fdr", "data=synthetic_tiny",
-            "backbone=convnext_demo", *(f"{k}={v}" for k, v in values.items()),
+            *backbone, *(f"{k}={v}" for k, v in values.items()),
             "sampling.majority_size=20", "logger=none", "threads=1"],
             tmp_path / str(i), test_cache)
         assert cfg.task_name == experiment
@@ -139,11 +157,12 @@ def test_tensorboard_has_curves_scalars_and_figures(tmp_path, test_cache):
 
     proc = train_cli(["-m", "seed=0", *TINY_RUN], tmp_path, test_cache)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    folder = sweep_folder(tmp_path, "demo")
+    folder = sweep_folder(tmp_path, "demo_convnext")
     events = EventAccumulator(str(folder / "0" / "tensorboard")).Reload()
     tags = set(events.Tags()["scalars"])
     for tag in ("train/loss_epoch", "val/loss", "val/mae_weighted", "test/mae_weighted",
-                "test/mae_unweighted", "test/mae/car", "test/baseline/mae_weighted"):
+                "test/mae_unweighted", "test/mae/car", "test/baseline/mae_weighted",
+                "test/prior/mae_weighted", "test/prior_kitti/mae_weighted"):
         assert tag in tags, tag
     assert len(events.Scalars("val/loss")) == 2  # one per epoch
     assert any(t.startswith("test/mae_bin/") for t in tags)
@@ -168,6 +187,17 @@ def test_eval_tests_a_checkpoint_on_real_frames(tmp_path, test_cache, kitti_obje
     assert result["metrics"]["baseline"] == {"n": 0}  # no Monodepth2 files for these frames
     rows = (tmp_path / "eval" / "predictions.csv").read_text().splitlines()
     assert len(rows) == 65
+    # both priors on the same 64 objects; the training heights are the checkpoint's
+    metrics = result["metrics"]
+    assert metrics["prior"]["n"] == metrics["prior_kitti"]["n"] == 64
+    heights = torch.load(run_folder / "checkpoints" / "best.ckpt", map_location="cpu",
+                         weights_only=False)["hyper_parameters"]["prior_heights"]
+    header = rows[0].split(",")
+    for line in rows[1:4]:
+        row = dict(zip(header, line.split(",")))
+        obj = table_row(result["run"]["data"]["table"], int(row["object_id"]))
+        expected = obj["fy"] * heights[int(row["cls"])] / (obj["y2"] - obj["y1"])
+        assert float(row["prior"]) == pytest.approx(expected, abs=1e-3)
     # the crops were made with the checkpoint's settings (protocol=authors: its padding and
     # box normalisation), not eval.yaml's
     done = [json.loads(p.read_text()) for p in (tmp_path / "cache").rglob("crops-*/done.json")]

@@ -77,12 +77,12 @@ def test_an_optuna_search_writes_its_best_parameters_and_continues(tmp_path):
                       tmp_path, cache)
     assert again.returncode == 0, again.stderr[-3000:]
 
-    study = optuna.load_study(study_name="demo",
+    study = optuna.load_study(study_name="demo_convnext",
                               storage=f"sqlite:///{tmp_path / 'logs'}/optuna.db")
     trials = study.trials
     assert len(trials) == 6 and all(t.state.name == "COMPLETE" for t in trials)
     assert len({tuple(sorted(t.params.items())) for t in trials}) == 6
-    sweeps = sorted((tmp_path / "logs" / "demo" / "multirun").iterdir())
+    sweeps = sorted((tmp_path / "logs" / "demo_convnext" / "multirun").iterdir())
     assert len(sweeps) == 2
     jobs = [json.loads((job / "metrics.json").read_text())
             for sweep in sweeps for job in sorted(sweep.iterdir()) if job.name.isdigit()]

@@ -26,8 +26,9 @@ CROP = {"cfactor": 0.3, "rfactor": 2.0, "filter": "bicubic_aa", "padding": "clea
         "box_norm": "frame"}
 
 
-def tiny_net(decoder="base", **kw) -> CDRNet:
-    return CDRNet(build_backbone(**TINY, freeze=False), decoder=decoder, **kw)
+def tiny_net(decoder="base", normalize=False, **kw) -> CDRNet:
+    return CDRNet(build_backbone(**TINY, freeze=False, normalize=normalize), decoder=decoder,
+                  **kw)
 
 
 def frame_tensor(path) -> torch.Tensor:

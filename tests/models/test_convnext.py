@@ -381,13 +381,15 @@ def _compose(backbone: str, protocol: str):
                                       "convnext_demo"])
 def test_configs_hold_exactly_the_factory_arguments(backbone):
     settings = _compose(backbone, "authors")
-    assert list(settings) == list(inspect.signature(build_backbone).parameters)
+    # every factory argument but `normalize`, which is the protocol's (CDRModule passes it)
+    assert list(settings) == [p for p in inspect.signature(build_backbone).parameters
+                              if p != "normalize"]
     assert settings["train_mode"] == "authors"
     if backbone != "convnext_demo":
         assert settings | {"name": None} == {
             "name": None, "widths": None, "depths": None, "stochastic_depth_prob": None,
             "layer_scale": 1e-6, "pretrained": True, "weights": None, "freeze": True,
-            "train_mode": "authors"}
+            "train_mode": "authors", "input_size": None, "taps": None}
         assert settings["name"] == backbone
 
 

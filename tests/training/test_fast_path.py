@@ -26,7 +26,8 @@ CLEAN = ProtocolSpec("clean", "clean", "frame", True, "eval", "clean", "copy", "
 
 def frozen_net(train_mode="eval", seed=0, normalize=False) -> CDRNet:
     torch.manual_seed(seed)
-    return CDRNet(build_backbone(**TINY, freeze=True, train_mode=train_mode), normalize=normalize)
+    return CDRNet(build_backbone(**TINY, freeze=True, train_mode=train_mode,
+                                 normalize=normalize))
 
 
 class CountForwards:
@@ -149,9 +150,9 @@ def test_the_served_view_varies_between_epochs(synthetic_tiny):
     assert varies[minority].any() and not varies[~minority].any()
 
 
-def fast_vs_exact(tmp_path, cache, fast: bool):
+def fast_vs_exact(tmp_path, cache, fast: bool, backbone=("experiment=demo_convnext",)):
     cfg = compose("train", [
-        "experiment=demo", "data=synthetic_tiny", "protocol=clean", "sampling.majority_size=20",
+        *backbone, "data=synthetic_tiny", "protocol=clean", "sampling.majority_size=20",
         "datamodule.augment=false", "backbone.freeze=true", "backbone.train_mode=eval",
         f"fast_path={str(fast).lower()}", "trainer.max_epochs=3", "logger=none",
         "trainer.enable_progress_bar=false", "callbacks.early_stopping=null"],
@@ -161,8 +162,16 @@ def fast_vs_exact(tmp_path, cache, fast: bool):
                       .read_text())
 
 
-def test_fast_and_exact_paths_agree(tmp_path, test_cache):
-    fast, exact = (fast_vs_exact(tmp_path, test_cache, f) for f in (True, False))
+#: the demo's frozen EfficientNet-Lite0 (random weights: offline and fast), crops upscaled
+LITE = ("experiment=demo", "backbone.pretrained=false", "backbone.input_size=116")
+
+
+@pytest.mark.parametrize("backbone", [
+    pytest.param(("experiment=demo_convnext",), id="convnext"),
+    # about 25 s on an idle two-core machine
+    pytest.param(LITE, id="efficientnet_lite0", marks=pytest.mark.slow)])
+def test_fast_and_exact_paths_agree(tmp_path, test_cache, backbone):
+    fast, exact = (fast_vs_exact(tmp_path, test_cache, f, backbone) for f in (True, False))
     assert fast["run"]["fast_path"] and not exact["run"]["fast_path"]
     # the same model, seed and batches; the only difference is float16 storage of features
     a, b = fast["metrics"], exact["metrics"]
@@ -173,3 +182,5 @@ def test_fast_and_exact_paths_agree(tmp_path, test_cache):
     va = fast["run"]["optimized_metric"]["val/mae_weighted"]
     vb = exact["run"]["optimized_metric"]["val/mae_weighted"]
     assert va == pytest.approx(vb, rel=2e-3)
+    # the priors do not depend on the path: the same training heights, the same objects
+    assert a["prior"] == b["prior"] and a["prior_kitti"] == b["prior_kitti"]
