@@ -18,6 +18,7 @@ from cdr.data.crops import CropSpec
 from cdr.data.prepare import DataSpec
 from cdr.errors import ConfigError
 from cdr.losses import LOSSES
+from cdr.models.backbone import check_input_settings
 from cdr.models.decoders import DECODERS
 from cdr.protocol import ProtocolSpec
 
@@ -146,6 +147,9 @@ class RunSpec:
                                   f"{1 if key == 'batch_size' else 0}, got {value}")
         if int(cfg.aug_views) < 1:
             raise ConfigError(f"aug_views: must be >= 1, got {cfg.aug_views}")
+        _build("backbone", check_input_settings, cfg.backbone.name,
+               cfg.backbone.get("input_size"),
+               None if cfg.backbone.get("taps") is None else list(cfg.backbone.taps))
         if cfg.fast_path and not cfg.backbone.freeze:
             raise ConfigError("fast_path: needs a frozen backbone (backbone.freeze=true)")
         module = {

@@ -185,9 +185,6 @@ class Backbone(nn.Module):
         if input_norm not in INPUT_NORMS:
             raise ValueError(f"input_norm: expected one of {tuple(INPUT_NORMS)}, got "
                              f"{input_norm!r}")
-        if input_size is not None and int(input_size) < 8:
-            raise ValueError(f"input_size: must be >= 8 pixels (or null: the crop side), got "
-                             f"{input_size}")
         self.net = net
         self.freeze = freeze
         self.train_mode = train_mode
@@ -281,12 +278,10 @@ def build_backbone(name: str = "convnext_small", widths: Sequence[int] | None = 
     a Lite always gets TF-Lite's. Any weights problem raises WeightsError here, before
     training starts."""
     _check_train_mode(train_mode)
+    check_input_settings(name, input_size, taps)
     if name in lite.PRESETS:
         return _build_lite(name, widths, depths, stochastic_depth_prob, pretrained, weights,
                            freeze, train_mode, input_size, taps)
-    if taps is not None:
-        raise ValueError(f"taps: a ConvNeXt has only its pooled output (taps: null), got "
-                         f"{list(taps)}")
     if (widths is None) != (depths is None):
         raise ValueError("widths, depths: give both (a custom ConvNeXt) or neither (a preset)")
     if widths is None:
@@ -320,6 +315,24 @@ def build_backbone(name: str = "convnext_small", widths: Sequence[int] | None = 
                   else f"{weights_file} ({fmt} format)")
     return Backbone(net, freeze=bool(freeze), train_mode=train_mode, source=source,
                     input_norm="imagenet" if normalize else "none", input_size=input_size)
+
+
+def check_input_settings(name: str, input_size: int | None = None,
+                         taps: Sequence[str] | None = None) -> None:
+    """`input_size` and `taps` for backbone `name`, checked without building it (RunSpec checks
+    them at start): a ValueError naming the key."""
+    if input_size is not None and int(input_size) < 8:
+        raise ValueError(f"input_size: must be >= 8 pixels (or null: the crop side), got "
+                         f"{input_size}")
+    if taps is None:
+        return
+    if name not in lite.PRESETS:
+        raise ValueError(f"taps: a ConvNeXt has only its pooled output (taps: null), got "
+                         f"{list(taps)}")
+    known = ("stem", *(f"stage{k}" for k in range(1, len(lite.BASE_STAGES) + 1)), "head")
+    if not taps or any(t not in known for t in taps) or len(set(taps)) != len(taps):
+        raise ValueError(f"taps: need distinct names out of {', '.join(known)}, got "
+                         f"{list(taps)}")
 
 
 def _build_lite(name: str, widths, depths, stochastic_depth_prob: float | None,

@@ -25,10 +25,12 @@ sampling:
   majority_size: 1500
 datamodule:
   batch_size: 128
+# lr, epochs and patience chosen by seed 0's validation MAE among lr 1e-3 / 5e-4 / 3e-4 (the
+# head alone on fixed features: lr 1e-3 diverged once and stopped early)
 model:
-  lr: 1.0e-3
+  lr: 3.0e-4
 trainer:
-  max_epochs: 40
+  max_epochs: 60
 callbacks:
   early_stopping:
-    patience: 8
+    patience: 10

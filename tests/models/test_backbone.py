@@ -81,6 +81,21 @@ def test_factory_rejects_bad_family_settings(kwargs, key):
     assert str(err.value).startswith(key) and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize(("override", "message"), [
+    ("backbone.taps=[head]", r"^backbone\.taps: a ConvNeXt has only its pooled output"),
+    ("backbone.input_size=2", r"^backbone\.input_size: must be >= 8"),
+])
+def test_a_run_refuses_bad_input_settings_at_start(override, message, tmp_path):
+    from conftest import compose
+
+    from cdr.errors import ConfigError
+    from cdr.experiment.config import RunSpec
+
+    cfg = compose("train", [override], tmp_path, tmp_path / "cache")
+    with pytest.raises(ConfigError, match=message):
+        RunSpec.from_config(cfg)
+
+
 def test_a_missing_weight_package_is_one_line_naming_it(monkeypatch):
     def missing(name):
         raise importlib.metadata.PackageNotFoundError(name)
