@@ -25,12 +25,13 @@ sampling:
   majority_size: 1500
 datamodule:
   batch_size: 128
-# lr, epochs and patience chosen by seed 0's validation MAE among lr 1e-3 / 5e-4 / 3e-4 (the
-# head alone on fixed features: lr 1e-3 diverged once and stopped early)
+# chosen by validation MAE only: lr among 1e-3 / 5e-4 / 3e-4 (seed 0; lr 1e-3 diverged once and
+# stopped early), then patience 20 and 80 epochs over 10 and 60 (mean of seeds 0-2: 3.20 m
+# against 3.41 m; a 10-epoch patience stopped seed 2 at epoch 27)
 model:
   lr: 3.0e-4
 trainer:
-  max_epochs: 60
+  max_epochs: 80
 callbacks:
   early_stopping:
-    patience: 10
+    patience: 20

@@ -36,11 +36,11 @@ def training_heights_prior_mae(table, split: dict) -> float:
 
 
 @pytest.mark.slow
-# issue 17's target is not met yet: measured CDR 3.105 / 3.356 / 3.388 m against the prior's
+# issue 17's target is not met yet: measured CDR 3.189 / 3.356 / 3.151 m against the prior's
 # 3.273 / 3.272 / 3.254 m (seeds 0, 1, 2); cars beat it in every seed, the rare classes lose.
 # strict: the day it passes, this marker must go
 @pytest.mark.xfail(raises=AssertionError, strict=True,
-                   reason="the demo beats the prior's weighted MAE in 1 of 3 seeds")
+                   reason="the demo beats the prior's weighted MAE in 2 of 3 seeds")
 def test_the_demo_beats_the_pinhole_prior_in_three_seeds(tmp_path, test_cache):
     cmd = [sys.executable, str(ROOT / "train.py"), "-m", "experiment=demo", "seed=0,1,2",
            f"paths.cache_dir={test_cache}", f"paths.log_dir={tmp_path / 'logs'}",
