@@ -20,6 +20,7 @@ from cdr.data.crops import CropSpec
 from cdr.data.prepare import DataSpec
 from cdr.errors import ConfigError
 from cdr.losses import LOSSES
+from cdr.models.backbone import check_input_settings
 from cdr.models.decoders import DECODERS
 from cdr.protocol import ProtocolSpec
 
@@ -129,7 +130,8 @@ class RunSpec:
     protocol: ProtocolSpec
     prepare: DataSettings
     sampling: SamplingSpec
-    #: CDRModule's keyword arguments but the class weights and the camera (`module_kwargs`)
+    #: CDRModule's keyword arguments but the class weights, the camera and the prior's
+    #: heights (`module_kwargs`)
     module: dict
     #: CDRDataModule's keyword arguments but the prepared data and the two specs
     datamodule: dict
@@ -174,6 +176,9 @@ class RunSpec:
                                   "model would look like a result); give >= 1")
         if int(cfg.aug_views) < 1:
             raise ConfigError(f"aug_views: must be >= 1, got {cfg.aug_views}")
+        _build("backbone", check_input_settings, cfg.backbone.name,
+               cfg.backbone.get("input_size"),
+               None if cfg.backbone.get("taps") is None else list(cfg.backbone.taps))
         if cfg.fast_path and not cfg.backbone.freeze:
             raise ConfigError("fast_path: needs a frozen backbone (backbone.freeze=true)")
         module = {
@@ -194,10 +199,12 @@ class RunSpec:
                    datamodule=datamodule, fast_path=bool(cfg.fast_path),
                    aug_views=int(cfg.aug_views), features_seed=int(cfg.features_seed))
 
-    def module_kwargs(self, class_weights, camera: dict | None = None) -> dict:
+    def module_kwargs(self, class_weights, camera: dict | None = None,
+                      prior_heights=None) -> dict:
         """Keyword arguments of CDRModule (every one a saved hyperparameter)."""
         return {**self.module, "class_weights": [float(w) for w in class_weights],
-                "camera": camera}
+                "camera": camera, "prior_heights": None if prior_heights is None
+                else [float(h) for h in prior_heights]}
 
 
 def validate(cfg: DictConfig) -> RunSpec:
