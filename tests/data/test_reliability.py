@@ -182,7 +182,8 @@ def test_detection_file_added_later_is_read(kitti_object_root, tmp_path):
 def test_crop_cache_and_feature_store_follow_a_rebuilt_table(kitti_object_root, tmp_path):
     root = link_frames(kitti_object_root, tmp_path / "kitti", IDS[:2])
     spec = spec_for(root, tmp_path / "cache")
-    net = SimpleNamespace(backbone=SimpleNamespace(weights_hash="w", train_mode="eval"),
+    net = SimpleNamespace(backbone=SimpleNamespace(weights_hash="w", train_mode="eval",
+                                                   key_settings=dict),
                           normalize="imagenet", channels_last=False)
     before = prepare(spec, CropSpec())
     mirror_image_of = path_of(root, "image_2", "000001")
