@@ -27,7 +27,7 @@ KITTI_ARGS = data=kitti_raw data.root=$(KITTI) \
 FIGURES := fig3a fig3b fig3c fig4a fig4b
 
 .DEFAULT_GOAL := help
-.PHONY: help install test test-all lint train synthetic tensorboard clean-cache reproduce \
+.PHONY: help install test test-all lint train synthetic realism tensorboard clean-cache reproduce \
 	$(FIGURES)
 
 help: ## list the targets
@@ -56,6 +56,11 @@ train: $(STAMP) ## the demo: synthetic data, a small ConvNeXt trained from scrat
 
 synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 2.5 GB; make train does it too)
 	$(PY) -m cdr.data.synthetic synthetic_demo
+
+# the real side of the realism report: a KITTI object root (holds training/)
+REAL ?= ../shared/data/kitti/object
+realism: $(STAMP) ## the demo's synthetic world beside real KITTI frames (REAL=<object root>) -> logs/realism/
+	$(PY) -m cdr.data.synthetic.realism --real $(REAL) --synthetic synthetic_demo --out logs/realism
 
 fig3a: $(STAMP) ## Figure 3a: downsampling rnd / NM1 / NM2 (MSE), 5 seeds (KITTI=... PROTOCOL=...)
 fig3b: $(STAMP) ## Figure 3b: loss MSE / WKLD, 5 seeds

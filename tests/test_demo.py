@@ -15,6 +15,7 @@ from conftest import ROOT
 
 from cdr.classes import KITTI_TYPE_TO_CLASS
 from cdr.data.boxes import read_labels
+from cdr.data.synthetic.params import GENERATOR_VERSION
 from cdr.data.table import read_table
 
 
@@ -43,7 +44,7 @@ def test_demo_beats_the_baseline_and_the_pinhole_prior(tmp_path, test_cache):
     result = json.loads((tmp_path / "run" / "metrics.json").read_text())
     metrics = result["metrics"]
     table = read_table(result["run"]["data"]["table"])
-    root = test_cache / "synthetic" / "synthetic_demo-s0"
+    root = test_cache / "synthetic" / f"synthetic_demo-v{GENERATOR_VERSION}-s0"
     prior = pinhole_prior_mae(table, root)
     baseline = metrics["baseline"]["mae_weighted"]
     cdr_on_baseline_objects = metrics["baseline"]["cdr_on_same_objects"]["mae_weighted"]

@@ -236,6 +236,7 @@ def test_a_folder_made_with_other_parameters_is_refused_not_deleted(tmp_path):
     (lambda p: p["objects"]["types"].update(Plane=p["objects"]["types"]["Car"]),
      "data.synthetic.objects.types.Plane: unknown name"),
     (lambda p: p["camera"]["focal_px"].update(mean=800.0), "data.synthetic.camera.focal_px"),
+    (lambda p: p.update(version=1), "data.synthetic.version: this generator makes version 2"),
 ])
 def test_bad_parameters_name_their_key(change, key):
     params = preset_params()
@@ -276,8 +277,13 @@ def test_module_cli(tiny, tmp_path):
 # Geometry
 
 
-def test_label_boxes_are_their_projected_3d_boxes(tiny):
-    checked = 0
+def test_label_boxes_are_tight_boxes_within_their_projected_3d_boxes(tiny):
+    """A label box is what an annotator draws, the tight box of the object's silhouette, and
+    lies within its projected 3D box. Vehicles fill their 3D box, so their label box is the
+    projected box to a few per cent, as on KITTI's frames (the 36 untruncated cars of
+    ../shared: 2D height / projected height 0.99); a person's is narrower (KITTI: 0.76 of the
+    projected width)."""
+    ratios = {"Car": [], "Pedestrian": []}
     for fid in list_frame_ids(tiny):
         frame = object_frame(tiny, fid)
         for obj in read_labels(frame.label_path):
@@ -285,10 +291,16 @@ def test_label_boxes_are_their_projected_3d_boxes(tiny):
                 continue
             homo = np.hstack([kitti_corners(obj), np.ones((8, 1))]) @ frame.P.T
             uv = homo[:, :2] / homo[:, 2:]
-            box = np.concatenate([uv.min(axis=0), uv.max(axis=0)])
-            assert np.abs(box - np.array(obj.box)).max() <= 1.0, (fid, obj)
-            checked += 1
-    assert checked > 30
+            x1, y1, x2, y2 = obj.box
+            (px1, py1), (px2, py2) = uv.min(axis=0), uv.max(axis=0)
+            # two decimals in the file
+            assert px1 - 0.01 <= x1 < x2 <= px2 + 0.01 and py1 - 0.01 <= y1 < y2 <= py2 + 0.01
+            if obj.type in ratios:
+                ratios[obj.type].append(((y2 - y1) / (py2 - py1), (x2 - x1) / (px2 - px1)))
+    cars, people = np.array(ratios["Car"]), np.array(ratios["Pedestrian"])
+    assert len(cars) > 30 and len(people) >= 2
+    assert 0.95 < cars[:, 0].mean() <= 1.0 and 0.95 < cars[:, 1].mean() <= 1.0, cars.mean(0)
+    assert people[:, 1].mean() < 0.95 and people[:, 0].mean() > 0.95, people.mean(0)
 
 
 def test_every_unoccluded_object_within_50m_has_lidar_points_in_its_box(tiny):

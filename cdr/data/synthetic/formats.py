@@ -30,9 +30,15 @@ def _occlusion_level(occluded: float, levels) -> int:
 MIN_TRUNCATION = 0.01
 
 
-def label_box(rig: Rig, obj: SceneObject) -> tuple[tuple[float, ...], float]:
-    """The 2D box of an object's projected 3D box clipped to the image (KITTI's 0..W-1,
-    0..H-1), and its truncation: the share of the projected box outside the image."""
+def label_box(rig: Rig, obj: SceneObject, view: ObjectView) -> tuple[tuple[float, ...], float]:
+    """The 2D box an annotator draws, and the truncation: the share of the projected 3D box
+    outside the image.
+
+    The box is the tight box of the agent's silhouette (occluders ignored, as KITTI's boxes of
+    occluded objects cover the whole object) within the projected 3D box, clipped to the image
+    (KITTI's 0..W-1, 0..H-1). On KITTI's own frames the 2D box of a car is its projected 3D box
+    to a pixel or two; a pedestrian's is about a quarter narrower than its 3D box's (arms and
+    legs do not fill it): the silhouette gives both."""
     uv = project(rig.P["P2"], obj.corners())
     x1, y1 = uv.min(axis=0)
     x2, y2 = uv.max(axis=0)
@@ -43,7 +49,11 @@ def label_box(rig: Rig, obj: SceneObject) -> tuple[tuple[float, ...], float]:
     truncation = float(1.0 - inside / full) if full > 0 else 1.0
     if (cx1, cy1, cx2, cy2) != (x1, y1, x2, y2):
         truncation = max(truncation, MIN_TRUNCATION)
-    return (cx1, cy1, cx2, cy2), truncation
+    if view.silhouette_box is not None:
+        sx1, sy1, sx2, sy2 = view.silhouette_box
+        cx1, cy1 = min(max(cx1, sx1), cx2), min(max(cy1, sy1), cy2)
+        cx2, cy2 = max(min(cx2, sx2), cx1), max(min(cy2, sy2), cy1)
+    return (float(cx1), float(cy1), float(cx2), float(cy2)), truncation
 
 
 def label_lines(rig: Rig, objects: list[SceneObject], views: list[ObjectView], lp
@@ -55,7 +65,7 @@ def label_lines(rig: Rig, objects: list[SceneObject], views: list[ObjectView], l
         if view.visible_px == 0:
             continue
         occluded = 1.0 - view.visible_px / max(view.silhouette_px, 1)
-        box, truncation = label_box(rig, obj)
+        box, truncation = label_box(rig, obj, view)
         if (box[3] - box[1] < lp.min_height_px or view.visible_px < lp.min_visible_px
                 or occluded > lp.max_occluded_fraction):
             x1, y1, x2, y2 = view.boxes["all"]

@@ -16,9 +16,14 @@ from cdr.classes import KITTI_TYPE_TO_CLASS
 from cdr.errors import ConfigError
 
 PREFIX = "data.synthetic"
+#: the generator's version: bumped whenever the same parameters draw other frames (new
+#: shapes, placement or shading), so a regenerated data set gets a new folder and key
+GENERATOR_VERSION = 2
 
 #: where objects of a type may stand (scene.py places them)
 ZONES = ("lane", "oncoming", "parking", "sidewalk", "crossing", "roadside", "track")
+#: how cars stand in a parking strip: along the kerb, at 45-60 degrees, or at 90 degrees
+PARKING_LAYOUTS = ("parallel", "angled", "perpendicular")
 #: colour palettes of shapes.py
 PALETTES = ("vehicle", "commercial", "rail", "clothing")
 #: COCO class names a detector may output for a labelled type (cdr.data.boxes.COCO_NAMES)
@@ -165,14 +170,23 @@ def _block(key: str, value, schema: dict) -> Node:
 
 def _size_row(key, v):
     return _block(key, v, {"share": real(0.0), "h": normal(0.05), "w": normal(0.05),
-                           "l": normal(0.05), "zones": weights(ZONES),
-                           "palette": choice(*PALETTES)})
+                           "l": normal(0.05), "distance_m": interval(0.5, 500.0),
+                           "zones": weights(ZONES), "palette": choice(*PALETTES)})
 
 
 # ---------------------------------------------------------------------------------------------
 # The schema. Its meaning is documented beside the values in conf/data/synthetic.yaml.
 
+def _version(key, v):
+    v = integer(1)(key, v)
+    if v != GENERATOR_VERSION:
+        raise ParamsError(f"{key}: this generator makes version {GENERATOR_VERSION} data sets, "
+                          f"got {v} (set data.synthetic.version={GENERATOR_VERSION})")
+    return v
+
+
 SCHEMA: dict[str, Any] = {
+    "version": _version,
     "seed": integer(0),
     "frames": integer(1),
     "test_fraction": real(0.0, 1.0),
@@ -189,6 +203,7 @@ SCHEMA: dict[str, Any] = {
         "lane_width_m": interval(2.0, 5.0), "ego_offset_sd_m": real(0.0),
         "curvature_sd_per_m": real(0.0, 0.05), "curvature_max_per_m": real(0.0, 0.05),
         "parking_probability": real(0.0, 1.0), "parking_width_m": interval(1.5, 4.0),
+        "parking_layouts": weights(PARKING_LAYOUTS), "bay_depth_m": interval(3.0, 7.0),
         "sidewalk_width_m": interval(0.5, 10.0), "track_probability": real(0.0, 1.0),
         "dash_m": interval(0.5, 20.0), "gap_m": interval(0.5, 30.0),
         "line_width_m": interval(0.05, 0.5),
@@ -198,13 +213,15 @@ SCHEMA: dict[str, Any] = {
         "block_length_m": interval(1.0, 200.0), "setback_m": interval(0.0, 50.0),
         "building_height_m": interval(1.0, 100.0), "tree_height_m": interval(1.0, 50.0),
         "hedge_height_m": interval(0.2, 10.0), "wall_height_m": interval(0.2, 10.0),
-        "pole_spacing_m": interval(2.0, 500.0), "extent_m": interval(-100.0, 1000.0),
+        "pole_spacing_m": interval(2.0, 500.0), "sign_spacing_m": interval(2.0, 500.0),
+        "extent_m": interval(-100.0, 1000.0),
         "backdrop_distance_m": interval(50.0, 5000.0),
     },
     "objects": {
-        "per_frame": real(0.0), "distance_m": interval(0.5, 500.0),
+        "per_frame": real(0.0), "distance_power": real(0.2, 5.0),
         "min_corner_depth_m": real(0.1), "placement_tries": integer(1),
-        "footprint_margin_m": real(0.0), "size_correlation": real(0.0, 1.0),
+        "footprint_margin_m": real(0.0), "headway_m": interval(0.0, 100.0),
+        "size_correlation": real(0.0, 1.0),
         "heading_sd_deg": real(0.0, 180.0),
         "types": table(OBJECT_TYPES, _size_row),
     },
@@ -217,17 +234,20 @@ SCHEMA: dict[str, Any] = {
         "sun_intensity": interval(0.0), "sky_intensity": interval(0.0),
         "exposure": interval(0.01), "white_balance_sd": real(0.0, 0.5),
         "visibility_m": interval(1.0), "shadow_blur_px": real(0.0),
+        "paint_gloss": interval(0.0, 1.0),
     },
     "camera_noise": {
         "blur_sd_px": interval(0.0, 5.0), "read_noise": interval(0.0, 0.2),
         "shot_noise": interval(0.0, 0.2), "vignetting": interval(0.0, 1.0),
+        "contrast": interval(0.5, 3.0),
     },
     "lidar": {
         "full_360": boolean(), "upper_beams_deg": interval(-30.0, 30.0),
         "lower_beams_deg": interval(-30.0, 30.0), "beams_per_block": integer(1, 256),
         "horizontal_step_deg": real(0.01, 5.0), "max_range_m": real(1.0),
         "range_noise_m": real(0.0), "dropout": real(0.0, 1.0),
-        "glass_dropout": real(0.0, 1.0), "reflectance_noise": real(0.0),
+        "glass_dropout": real(0.0, 1.0), "glass_transmission": real(0.0, 1.0),
+        "reflectance_noise": real(0.0),
         "fov_margin_deg": real(0.0, 45.0),
     },
     "detector": {

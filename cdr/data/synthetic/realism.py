@@ -27,7 +27,7 @@ from cdr.classes import CLASS_NAMES
 from cdr.data.boxes import BoxDropped, integer_box, read_labels
 from cdr.data.crops import CropSpec
 from cdr.data.io import DataError, atomic_path, atomic_write_json, atomic_write_text, read_image_rgb
-from cdr.data.kitti_object import split_root
+from cdr.data.kitti_object import image_path_for, split_root
 from cdr.data.prepare import DataSpec, prepare
 
 #: the KS test's level: D above critical_value(n, m) rejects "same distribution" at 1 %
@@ -305,8 +305,8 @@ def _tile(image: np.ndarray, box, side: int) -> np.ndarray:
 
 def crops_picture(sides: list[tuple[str, Path, dict]], per_row: int = 8, side: int = 96
                   ) -> np.ndarray:
-    """One row per class and side: up to per_row crops of the nearest-to-median-distance
-    objects, synthetic rows above real rows of the same class."""
+    """One row per class and side: up to per_row crops spread evenly over the class's
+    distances (nearest first), synthetic rows above real rows of the same class."""
     rows = []
     classes = sorted({c for _, _, objs in sides for c in objs["cls"].tolist()})
     for cls in classes:
@@ -324,7 +324,7 @@ def crops_picture(sides: list[tuple[str, Path, dict]], per_row: int = 8, side: i
             for i in pick:
                 frame = objs["frame"][i]
                 if frame not in images:
-                    images[frame] = read_image_rgb(base / "image_2" / f"{frame}.png")
+                    images[frame] = read_image_rgb(image_path_for(base / "image_2", frame))
                 tiles.append(_tile(images[frame], objs["box"][i], side))
             tiles += [np.full((side, side, 3), 40, np.uint8)] * (per_row - len(tiles))
             label = np.full((side, 150, 3), 255, np.uint8)

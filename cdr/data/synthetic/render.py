@@ -27,13 +27,22 @@ SHADOW_RANGE_M = 150.0
 
 
 def _srgb_table() -> np.ndarray:
-    """8-bit sRGB codes of 16-bit linear values."""
+    """sRGB values (0..1) of 16-bit linear values."""
     x = np.arange(65536, dtype=np.float64) / 65535.0
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255.0).astype(np.uint8)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-SRGB_LUT = _srgb_table()
+SRGB = _srgb_table()
+#: the display value the camera's contrast curve turns about
+CONTRAST_PIVOT = 0.45
+
+
+def tone_table(contrast: float) -> np.ndarray:
+    """8-bit codes of 16-bit linear values: sRGB, then the camera's contrast (a gain about
+    CONTRAST_PIVOT in display values, clipping shadows and highlights as KITTI's camera
+    does: about 9 % of a KITTI frame's pixels are below 16 and 8 % above 249)."""
+    return np.round(np.clip((SRGB - CONTRAST_PIVOT) * contrast + CONTRAST_PIVOT, 0.0, 1.0)
+                    * 255.0).astype(np.uint8)
 
 
 @dataclass
@@ -46,6 +55,10 @@ class ObjectView:
     #: tight boxes (x1, y1, x2, y2, pixel edges) of the visible pixels: "all", "vehicle",
     #: "rider" (keys only where there are such pixels)
     boxes: dict
+    #: the tight box of the silhouette (occluders ignored, inside the image), in continuous
+    #: pixel coordinates (pixel centres at integers): what an annotator draws; None when the
+    #: agent covers no pixel
+    silhouette_box: tuple | None = None
 
 
 @dataclass
@@ -310,13 +323,41 @@ def _shade_part(linear, ident, depth, k: int, rays: _PartRays, scene: Scene):
     irradiance = light.sky_ambient * (0.7 + 0.3 * up)[:, None] + light.sun * np.maximum(
         normals @ light.sun_dir, 0.0)[:, None]
     colour = albedo * irradiance[face]
-    if glass.any():
-        # windows mirror the sky, more so at grazing angles (Fresnel)
+    material = scene.materials[k]
+    glossy = material.pattern in GLOSSY_PATTERNS
+    if glass.any() or glossy:
+        # windows and paint mirror what the reflected ray meets: the sky above the horizon,
+        # the road below it (a car's flank shows the horizon at the camera's height), more so
+        # at grazing angles (Fresnel)
         norm = np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-        cos_i = (np.abs(d_axis) / norm)[glass]
-        fresnel = (0.08 + 0.5 * (1 - cos_i) ** 3)[:, None]
-        colour[glass] = colour[glass] * (1 - fresnel) + light.sky_horizon * 0.6 * fresnel
+        cos_i = np.abs(d_axis) / norm
+        up_local = rays.R.T @ -scene.rig.ground_normal
+        n_local = FACE_NORMALS[face]
+        d_up = (d[0] * up_local[0] + d[1] * up_local[1] + d[2] * up_local[2]) / norm
+        r_up = d_up + 2.0 * cos_i * (n_local @ up_local)
+        env = _environment(r_up, scene)
+        grazing = (1 - cos_i) ** 3
+        mirror = np.where(glass, 0.08 + 0.5 * grazing, light.paint_gloss * (0.15 + 0.85 * grazing)
+                          if glossy else 0.0)[:, None]
+        colour = colour * (1 - mirror) + env * mirror
     linear[v0 + rows, u0 + cols] = colour
+
+
+#: paint that mirrors its surroundings (render._shade_part)
+GLOSSY_PATTERNS = frozenset({"body", "cabin", "truck_cab", "bus", "rail"})
+
+
+def _environment(r_up: np.ndarray, scene: Scene) -> np.ndarray:
+    """(N, 3) radiance a mirror shows along reflected rays whose upward component is r_up:
+    the sky's gradient above the horizon, the lit road below, blended over a few degrees."""
+    light = scene.light
+    blend = np.clip(r_up * 3.0, 0.0, 1.0)[:, None] ** 0.7
+    sky = light.sky_horizon * (1 - blend) + light.sky_zenith * blend
+    up = -scene.rig.ground_normal
+    road = scene.road.asphalt * (light.sky_ambient + light.sun * max(float(up @ light.sun_dir),
+                                                                      0.0))
+    above = np.clip(r_up * 20.0 + 0.5, 0.0, 1.0)[:, None]
+    return sky * above + road * (1 - above)
 
 
 def _object_views(scene: Scene, ident, silhouettes, obj_rect) -> list[ObjectView]:
@@ -342,7 +383,11 @@ def _object_views(scene: Scene, ident, silhouettes, obj_rect) -> list[ObjectView
             if m.any():
                 ys, xs = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
                 boxes[name] = (u0 + xs[0], v0 + ys[0], u0 + xs[-1] + 1, v0 + ys[-1] + 1)
-        views.append(ObjectView(int(silhouettes[o].sum()), visible, boxes))
+        sil = silhouettes[o]
+        rows, cols = np.nonzero(sil.any(axis=1))[0], np.nonzero(sil.any(axis=0))[0]
+        box = None if not len(rows) else (u0 + cols[0] - 0.5, v0 + rows[0] - 0.5,
+                                          u0 + cols[-1] + 0.5, v0 + rows[-1] + 0.5)
+        views.append(ObjectView(int(sil.sum()), visible, boxes, box))
     return views
 
 
@@ -361,4 +406,4 @@ def _camera(linear: np.ndarray, cn, light, rng: np.random.Generator) -> np.ndarr
     sd = np.sqrt(np.float32(read * read) + np.float32(shot * shot) * img)
     img += sd * rng.standard_normal(img.shape, dtype=np.float32)
     np.clip(img, 0.0, 1.0, out=img)
-    return SRGB_LUT[(img * 65535.0 + 0.5).astype(np.uint16)]
+    return tone_table(rng.uniform(*cn.contrast))[(img * 65535.0 + 0.5).astype(np.uint16)]

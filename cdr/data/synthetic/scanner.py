@@ -64,6 +64,57 @@ def _angular_window(corners_velo: np.ndarray, az: np.ndarray, elev: np.ndarray):
     return cols, beams
 
 
+def _returns(scene: Scene, X: np.ndarray, dirs_ref: np.ndarray, part: np.ndarray,
+             axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reflectance and glass flag of hits at X (reference coordinates) along dirs_ref, on
+    part `part` (-1: the ground) entered through a face of `axis`."""
+    rig = scene.rig
+    n = rig.ground_normal
+    refl = np.zeros(len(X))
+    glass = np.zeros(len(X), dtype=bool)
+    ground = part < 0
+    if ground.any():
+        r, s = scene.road.to_road(X[ground] @ rig.e1, X[ground] @ rig.e2)
+        _, refl[ground] = ground_surface(scene.road, r, s, np.full(len(r), 0.02))
+        refl[ground] *= 0.4 + 0.6 * np.abs(dirs_ref[ground] @ n)
+    for k in np.unique(part[~ground]):
+        sel = part == k
+        R = rot_y(scene.part_ry[k])
+        q = (X[sel] - scene.part_loc[k]) @ R
+        dl = dirs_ref[sel] @ R
+        sign = -np.sign(dl[np.arange(len(dl)), axis[sel]])
+        _, glass[sel], r_k = box_surface(scene.materials[k], axis[sel], sign, q,
+                                         scene.part_lo[k], scene.part_hi[k])
+        cos_i = np.abs(dl[np.arange(len(dl)), axis[sel]])
+        refl[sel] = r_k * (0.4 + 0.6 * cos_i)
+    return refl, glass
+
+
+def _hits_beyond(scene: Scene, origin: np.ndarray, dirs: np.ndarray, beams: np.ndarray,
+                 cols: np.ndarray, windows: dict, obj: int):
+    """(t, part, axis) of the nearest hits of rays (beam, column indices) on the ground and on
+    every part but those of agent `obj` (windows: each part's beam and column range)."""
+    rig = scene.rig
+    n = rig.ground_normal
+    denom = dirs @ n
+    with np.errstate(divide="ignore"):
+        best = np.where(denom > 1e-9, (rig.cam_height - n @ origin) / denom, np.inf)
+    part = np.full(len(dirs), -1, dtype=np.int64)
+    axis = np.zeros(len(dirs), dtype=np.int64)
+    for k, (c0, c1, b0, b1) in windows.items():
+        if scene.part_obj[k] == obj:
+            continue
+        idx = np.nonzero((beams >= b0) & (beams <= b1) & (cols >= c0) & (cols <= c1))[0]
+        if not len(idx):
+            continue
+        R = rot_y(scene.part_ry[k])
+        t, a = ray_box(R.T @ (origin - scene.part_loc[k]), dirs[idx] @ R, scene.part_lo[k],
+                       scene.part_hi[k])
+        closer = t < best[idx]
+        best[idx[closer]], part[idx[closer]], axis[idx[closer]] = t[closer], k, a[closer]
+    return best, part, axis
+
+
 def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     """(N, 4) float32 velodyne points (x, y, z, reflectance)."""
     lp = p.lidar
@@ -89,11 +140,13 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     reachable = nearest <= lp.max_range_m
     if not lp.full_360:
         reachable &= corners[..., 0].max(axis=1) > 0
+    windows = {}
     for k in np.nonzero(reachable)[0]:
         lo, hi, ry, loc = scene.part_lo[k], scene.part_hi[k], scene.part_ry[k], scene.part_loc[k]
         cols, beams = _angular_window(corners[k], az, elev)
         if len(cols) == 0 or len(beams) == 0:
             continue
+        windows[k] = (cols.min(), cols.max(), beams.min(), beams.max())
         R = rot_y(ry)
         sub = d[beams[:, None], cols[None, :]].reshape(-1, 3)
         t, axis = ray_box(R.T @ (origin - loc), sub @ R, lo, hi)
@@ -106,28 +159,28 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
             best_part[beams[bi], cols[ci]] = k
             best_axis[beams[bi], cols[ci]] = axis.reshape(t.shape)[bi, ci]
     hit = best <= lp.max_range_m
+    beam_of, col_of = np.nonzero(hit)
     t = best[hit]
     dirs_ref, dirs_velo = d[hit], dv[hit]
     part, axis = best_part[hit], best_axis[hit]
-    refl = np.zeros(len(t))
     keep = rng.random(len(t)) >= lp.dropout
-    ground = part < 0
-    X = origin + t[:, None] * dirs_ref
-    if ground.any():
-        r, s = scene.road.to_road(X[ground] @ rig.e1, X[ground] @ rig.e2)
-        _, refl[ground] = ground_surface(scene.road, r, s, np.full(len(r), 0.02))
-        refl[ground] *= 0.4 + 0.6 * np.abs(dirs_ref[ground] @ n)
-    for k in np.unique(part[~ground]):
-        sel = part == k
-        R = rot_y(scene.part_ry[k])
-        q = (X[sel] - scene.part_loc[k]) @ R
-        dl = dirs_ref[sel] @ R
-        sign = -np.sign(dl[np.arange(len(dl)), axis[sel]])
-        _, glass, r_k = box_surface(scene.materials[k], axis[sel], sign, q, scene.part_lo[k],
-                                    scene.part_hi[k])
-        cos_i = np.abs(dl[np.arange(len(dl)), axis[sel]])
-        refl[sel] = r_k * (0.4 + 0.6 * cos_i)
-        keep[np.nonzero(sel)[0][glass]] &= rng.random(int(glass.sum())) >= lp.glass_dropout
+    refl, glass = _returns(scene, origin + t[:, None] * dirs_ref, dirs_ref, part, axis)
+    # a vehicle's windows let most of the laser through: it returns from what lies beyond the
+    # vehicle (seats aside), so a car's box holds background points, as on KITTI
+    agent_glass = glass & (scene.part_obj[np.maximum(part, 0)] >= 0) & (part >= 0)
+    through = agent_glass & (rng.random(len(t)) < lp.glass_transmission)
+    for obj in np.unique(scene.part_obj[part[through]]):
+        sel = np.nonzero(through & (scene.part_obj[np.maximum(part, 0)] == obj))[0]
+        t[sel], part[sel], axis[sel] = _hits_beyond(scene, origin, dirs_ref[sel], beam_of[sel],
+                                                    col_of[sel], windows, obj)
+    beyond = through & (t <= lp.max_range_m)
+    if beyond.any():
+        refl[beyond], glass[beyond] = _returns(
+            scene, origin + t[beyond, None] * dirs_ref[beyond], dirs_ref[beyond],
+            part[beyond], axis[beyond])
+    keep &= ~through | beyond  # through the vehicle into the sky or out of range: no return
+    t[through & ~beyond] = 0.0
+    keep[glass] &= rng.random(int(glass.sum())) >= lp.glass_dropout
     t_noisy = t + rng.normal(0.0, lp.range_noise_m, len(t))
     refl = np.clip(refl + rng.normal(0.0, lp.reflectance_noise, len(t)), 0.0, 0.99)
     points = np.concatenate([t_noisy[:, None] * dirs_velo, refl[:, None]], axis=1)[keep]

@@ -108,6 +108,9 @@ class Road:
     curvature: float
     parking_left: float
     parking_right: float
+    #: how cars stand in each parking strip (params.PARKING_LAYOUTS)
+    parking_layout_left: str
+    parking_layout_right: str
     track_width: float
     sidewalk_left: float
     sidewalk_right: float
@@ -166,16 +169,22 @@ def sample_road(p, rng: np.random.Generator, needs_track: bool) -> Road:
     ego = int(rng.integers(lanes_same))
     track = needs_track or rng.random() < rp.track_probability
     grassy = rng.random() < 0.5
+    layouts = list(rp.parking_layouts)
+    layout_weights = np.array([rp.parking_layouts[k] for k in layouts])
+    strips = []
+    for _ in ("left", "right"):
+        layout = layouts[rng.choice(len(layouts), p=layout_weights / layout_weights.sum())]
+        # bays for angled or perpendicular parking are a car's length deep
+        width = uniform(rng, rp.parking_width_m if layout == "parallel" else rp.bay_depth_m)
+        strips.append((width if rng.random() < rp.parking_probability else 0.0, layout))
     asphalt = srgb_to_linear(np.full(3, rng.uniform(70, 125))) * np.exp(rng.normal(0, 0.03, 3))
     return Road(
         lane_width=lw, lanes_same=lanes_same, lanes_oncoming=lanes_oncoming,
         r_cam=(ego + 0.5) * lw + rng.normal(0.0, rp.ego_offset_sd_m),
         curvature=float(np.clip(rng.normal(0.0, rp.curvature_sd_per_m),
                                 -rp.curvature_max_per_m, rp.curvature_max_per_m)),
-        parking_left=uniform(rng, rp.parking_width_m) if rng.random() < rp.parking_probability
-        else 0.0,
-        parking_right=uniform(rng, rp.parking_width_m) if rng.random() < rp.parking_probability
-        else 0.0,
+        parking_left=strips[0][0], parking_right=strips[1][0],
+        parking_layout_left=strips[0][1], parking_layout_right=strips[1][1],
         track_width=TRACK_SPACING * int(rng.integers(1, 3)) if track else 0.0,
         sidewalk_left=uniform(rng, rp.sidewalk_width_m),
         sidewalk_right=uniform(rng, rp.sidewalk_width_m),
@@ -202,6 +211,8 @@ class Light:
     white_balance: np.ndarray
     visibility: float
     shadow_blur_px: float
+    #: mirror share of car paint at normal incidence (it grows towards grazing angles)
+    paint_gloss: float
 
 
 def sample_light(p, rig: Rig, rng: np.random.Generator) -> Light:
@@ -222,7 +233,8 @@ def sample_light(p, rig: Rig, rng: np.random.Generator) -> Light:
     return Light(sun_dir=sun_dir, sun=sun, sky_ambient=sky * tint * (1.6 if overcast else 1.0),
                  sky_zenith=zenith, sky_horizon=horizon, overcast=overcast,
                  exposure=uniform(rng, lp.exposure), white_balance=wb / wb.mean(),
-                 visibility=uniform(rng, lp.visibility_m), shadow_blur_px=lp.shadow_blur_px)
+                 visibility=uniform(rng, lp.visibility_m), shadow_blur_px=lp.shadow_blur_px,
+                 paint_gloss=uniform(rng, lp.paint_gloss))
 
 
 @dataclass
@@ -282,11 +294,34 @@ def _dims(rng: np.random.Generator, row, rho: float) -> tuple[float, float, floa
     return tuple(out)
 
 
-def _zone_position(zone: str, road: Road, rng: np.random.Generator, s_range
+def _along(rng: np.random.Generator, s_range, power: float) -> float:
+    """Distance along the road: lo + (hi - lo) · u^power, u uniform (power > 1: more agents
+    near the camera, as a street seen from a car has: far ones hide behind near ones)."""
+    return s_range[0] + (s_range[1] - s_range[0]) * rng.random() ** power
+
+
+#: zones of moving traffic, which keeps a headway to the agents ahead and behind
+MOVING_ZONES = ("lane", "oncoming")
+#: bay angles of angled parking (degrees from the kerb's direction)
+ANGLED_BAY_DEG = (45.0, 60.0)
+
+
+def _parking_heading(layout: str, rng: np.random.Generator) -> float:
+    """Heading relative to the traffic on the strip's side: parallel mostly with it, angled
+    bays nose first with it, perpendicular bays nose in or out."""
+    if layout == "parallel":
+        return math.pi if rng.random() < 0.2 else 0.0
+    if layout == "angled":
+        angle = math.radians(ANGLED_BAY_DEG[rng.integers(len(ANGLED_BAY_DEG))])
+        return angle + (math.pi if rng.random() < 0.3 else 0.0)
+    return math.pi / 2 + (math.pi if rng.random() < 0.5 else 0.0)
+
+
+def _zone_position(zone: str, road: Road, rng: np.random.Generator, s_range, power: float
                    ) -> tuple[float, float, float] | None:
     """(r, s, heading relative to the road) for an agent in `zone`, or None if the road has
     no such zone."""
-    s = rng.uniform(*s_range)
+    s = _along(rng, s_range, power)
     lw = road.lane_width
     if zone == "lane":
         lane = rng.integers(road.lanes_same)
@@ -303,12 +338,12 @@ def _zone_position(zone: str, road: Road, rng: np.random.Generator, s_range
             return None
         side = sides[rng.integers(len(sides))]
         # parked cars mostly face the direction of the traffic on their side
-        backwards = rng.random() < 0.2
         if side == "right":
-            return (road.right_edge + road.parking_right / 2 + rng.normal(0, 0.15), s,
-                    math.pi if backwards else 0.0)
+            heading = _parking_heading(road.parking_layout_right, rng)
+            return (road.right_edge + road.parking_right / 2 + rng.normal(0, 0.15), s, heading)
+        heading = _parking_heading(road.parking_layout_left, rng)
         return (road.left_edge - road.parking_left / 2 + rng.normal(0, 0.15), s,
-                0.0 if backwards else math.pi)
+                heading + math.pi)
     if zone == "sidewalk":
         if rng.random() < 0.5:
             r = road.right_kerb + road.kerb_width + rng.uniform(0.3, max(
@@ -334,10 +369,12 @@ def _zone_position(zone: str, road: Road, rng: np.random.Generator, s_range
     raise ValueError(f"unknown zone {zone}")
 
 
-def _footprint(r: float, s: float, heading: float, w: float, length: float, margin: float):
-    """Axis-aligned (r, s) rectangle around a rotated footprint."""
+def _footprint(r: float, s: float, heading: float, w: float, length: float, margin: float,
+               headway: float = 0.0):
+    """Axis-aligned (r, s) rectangle around a rotated footprint, `headway` longer at both
+    ends (the gap moving traffic keeps)."""
     c, si = abs(math.cos(heading)), abs(math.sin(heading))
-    half_s = length / 2 * c + w / 2 * si + margin
+    half_s = length / 2 * c + w / 2 * si + margin + headway
     half_r = length / 2 * si + w / 2 * c + margin
     return (r - half_r, r + half_r, s - half_s, s + half_s)
 
@@ -368,13 +405,14 @@ def sample_scene(p, rng: np.random.Generator) -> Scene:
             zone_names = list(row.zones)
             zw = np.array([row.zones[z] for z in zone_names])
             zone = zone_names[rng.choice(len(zone_names), p=zw / zw.sum())]
-            where = _zone_position(zone, road, rng, op.distance_m)
+            where = _zone_position(zone, road, rng, row.distance_m, op.distance_power)
             if where is None:
                 continue
             r, s, heading = where
             heading += rng.normal(0.0, math.radians(op.heading_sd_deg))
             h, w, length = (round(x, 2) for x in _dims(rng, row, op.size_correlation))
-            box = _footprint(r, s, heading, w, length, op.footprint_margin_m)
+            headway = uniform(rng, op.headway_m) / 2 if zone in MOVING_ZONES else 0.0
+            box = _footprint(r, s, heading, w, length, op.footprint_margin_m, headway)
             if _overlaps(box, taken):
                 continue
             loc, ry = _pose(rig, road, r, s, heading)
@@ -435,6 +473,12 @@ def _roadside(p, rig: Rig, road: Road, rng: np.random.Generator):
             out += [(part, loc, ry) for part in roadside_parts("pole", 0, 0, rng.uniform(6, 9),
                                                                rng)]
             s += uniform(rng, rs.pole_spacing_m)
+        s = rs.extent_m[0] + rng.uniform(0, rs.sign_spacing_m[1])
+        while s < rs.extent_m[1]:
+            loc, ry = _pose(rig, road, kerb + side * 0.25, s, heading)
+            out += [(part, loc, ry) for part in roadside_parts("sign", 0, 0, rng.uniform(2.2, 3.2),
+                                                               rng)]
+            s += uniform(rng, rs.sign_spacing_m)
     for _ in range(16):
         dist = uniform(rng, rs.backdrop_distance_m)
         a = rng.uniform(-1.2, 1.2) * dist

@@ -42,6 +42,7 @@ BUILDING = [(225, 218, 200), (240, 238, 232), (200, 180, 150), (215, 170, 140),
             (180, 180, 178), (150, 80, 60), (230, 200, 160)]
 FOLIAGE = [(40, 75, 25), (60, 100, 30), (30, 60, 22), (85, 105, 40)]
 GLASS = (18, 22, 28)
+SIGN = [(235, 235, 230), (190, 25, 25), (25, 70, 160), (235, 190, 20)]
 
 
 @dataclass(frozen=True)
@@ -126,8 +127,14 @@ def vehicle_parts(kind: str, h: float, w: float, length: float, rng: np.random.G
             belt, sill, cab = 0.45 * h, 0.13 * h, (-0.5 * length, 0.32 * length, 0.48 * w)
         cabin = Material("cabin", tuple(paint), tex_amp=0.02, tex_scale=0.1,
                          reflectance=_paint_reflectance(paint), tex_offset=_offset(rng))
+        # the glasshouse in two steps, the upper one shorter and narrower: a sloped windscreen
+        # and rear window, and a roof narrower than the shoulders
+        shoulder = belt + 0.55 * (h - belt)
+        run = cab[1] - cab[0]
         parts += [Part((-length / 2, -belt, -w / 2 + inset), (length / 2, -sill, w / 2 - inset), body),
-                  Part((cab[0], -h, -cab[2]), (cab[1], -belt, cab[2]), cabin)]
+                  Part((cab[0], -shoulder, -cab[2]), (cab[1], -belt, cab[2]), cabin),
+                  Part((cab[0] + 0.12 * run, -h, -cab[2] + 0.07 * w),
+                       (cab[1] - 0.2 * run, -shoulder, cab[2] - 0.07 * w), cabin)]
         return parts
     if kind == "Truck":
         r = 0.5
@@ -164,21 +171,35 @@ def _person(h: float, w: float, length: float, rng, stride: float, seated: bool,
     reaching `reach` forward). Parts reach the box's top (head), sides (arms) and, standing,
     its ends (feet) and bottom."""
     jacket, trousers = pick_colour(rng, "clothing"), pick_colour(rng, "clothing")
-    top = Material("cloth", tuple(jacket), tex_amp=0.06, tex_scale=0.03,
+    skin = _pick(rng, SKIN)
+    # clothing: a jacket or shirt (short sleeves show the forearms), trousers or a skirt (the
+    # legs show below it), dark shoes; sometimes a bag or backpack
+    top = Material("cloth", tuple(jacket), tex_amp=0.12, tex_scale=0.03,
                    reflectance=0.2 + 0.3 * float(jacket.mean()), tex_offset=_offset(rng))
-    legs = Material("cloth", tuple(trousers), tex_amp=0.06, tex_scale=0.03,
+    sleeves = Material("sleeve" if rng.random() < 0.3 else "cloth", tuple(jacket),
+                       colour2=tuple(skin), tex_amp=0.12, tex_scale=0.03,
+                       reflectance=0.2 + 0.3 * float(jacket.mean()), tex_offset=_offset(rng))
+    legs = Material("skirt" if rng.random() < 0.15 else "trousers", tuple(trousers),
+                    colour2=tuple(skin), tex_amp=0.12, tex_scale=0.03,
                     reflectance=0.2 + 0.3 * float(trousers.mean()), tex_offset=_offset(rng))
-    head = Material("head", tuple(_pick(rng, SKIN)), colour2=tuple(_pick(rng, HAIR)),
+    head = Material("head", tuple(skin), colour2=tuple(_pick(rng, HAIR)),
                     tex_amp=0.03, reflectance=0.35, tex_offset=_offset(rng))
+    bag = rng.random() < 0.3
     role = "rider" if seated else "vehicle"
     arm = min(0.09, w / 4)
     shoulders = min(0.2, w / 2 - arm)
     parts = [Part((-0.1, -h, -0.085), (0.1, -0.87 * h, 0.085), head, role),
              Part((-0.04, -0.87 * h, -0.05), (0.06, -0.8 * h, 0.05), head, role)]
+    if bag:
+        carry = Material("plain", tuple(pick_colour(rng, "clothing") * 0.7), tex_amp=0.08,
+                         reflectance=0.2, tex_offset=_offset(rng))
+        back = -0.32 if seated else -0.13
+        parts.append(Part((max(back - 0.14, -length / 2), -0.8 * h, -0.7 * shoulders),
+                          (back, -0.55 * h, 0.7 * shoulders), carry, role))
     if seated:
         parts += [Part((-0.32, -0.8 * h, -shoulders), (0.02, -0.5 * h, shoulders), top, role),
-                  Part((-0.05, -0.8 * h, w / 2 - arm), (reach, -0.66 * h, w / 2), top, role),
-                  Part((-0.05, -0.8 * h, -w / 2), (reach, -0.66 * h, -w / 2 + arm), top, role),
+                  Part((-0.05, -0.8 * h, w / 2 - arm), (reach, -0.66 * h, w / 2), sleeves, role),
+                  Part((-0.05, -0.8 * h, -w / 2), (reach, -0.66 * h, -w / 2 + arm), sleeves, role),
                   Part((-0.2, -0.52 * h, 0.05), (0.15, -0.2, 0.17), legs, role),
                   Part((-0.2, -0.52 * h, -0.17), (0.15, -0.2, -0.05), legs, role)]
         return parts
@@ -186,9 +207,9 @@ def _person(h: float, w: float, length: float, rng, stride: float, seated: bool,
     swing = min(0.12, length / 4)
     parts += [Part((-0.13, -0.81 * h, -shoulders), (0.13, -0.47 * h, shoulders), top, role),
               Part((-swing - 0.05, -0.8 * h, w / 2 - arm), (-swing + 0.05, -0.44 * h, w / 2),
-                   top, role),
+                   sleeves, role),
               Part((swing - 0.05, -0.8 * h, -w / 2), (swing + 0.05, -0.44 * h, -w / 2 + arm),
-                   top, role),
+                   sleeves, role),
               Part((stride / 2 - leg / 2, -0.48 * h, 0.02), (length / 2, 0.0, 0.16), legs, role),
               Part((-length / 2, -0.48 * h, -0.16), (-stride / 2 + leg / 2, 0.0, -0.02), legs, role)]
     return parts
@@ -265,4 +286,14 @@ def roadside_parts(kind: str, length: float, depth: float, height: float,
                          reflectance=0.4, tex_offset=_offset(rng))
         return [Part((-0.09, -height, -0.09), (0.09, 0.0, 0.09), metal, "background"),
                 Part((-0.12, -height - 0.15, -1.6), (0.12, -height, 0.09), metal, "background")]
+    if kind == "sign":
+        # a traffic sign: a thin post and a plate facing the traffic (height: the plate's top)
+        metal = Material("plain", tuple(srgb_to_linear((130, 132, 135))), tex_amp=0.05,
+                         reflectance=0.4, tex_offset=_offset(rng))
+        plate = Material("plain", tuple(_pick(rng, SIGN)), tex_amp=0.05, reflectance=0.8,
+                         tex_offset=_offset(rng))
+        size = rng.uniform(0.5, 0.75)
+        return [Part((-0.03, -height + size, -0.03), (0.03, 0.0, 0.03), metal, "background"),
+                Part((0.03, -height, -size / 2), (0.06, -height + size, size / 2), plate,
+                     "background")]
     raise ValueError(f"not a roadside kind: {kind}")

@@ -77,6 +77,10 @@ def box_surface(mat: Material, axis: np.ndarray, sign: np.ndarray, q: np.ndarray
         paint(back & lights, TAILLIGHT, 0.6)
         paint((front | back) & plate, WHITE, 0.9)
         paint((front | back) & (v > 0.86), DARK * 2.0)
+        # bumpers: a dark plastic band across the ends and along the sills
+        paint((front | back) & _between(v, 0.6, 0.7) & ~plate, DARK * 1.6)
+        paint(side & (_between(mu - lo[0], 0.0, 0.06) | _between(hi[0] - mu, 0.0, 0.06))
+              & (v > 0.4), DARK * 1.6)
         albedo[side & (v > 0.85)] *= 0.55
         albedo[side & ((np.abs(mu) < 0.012) | (np.abs(mu - 0.22 * (hi[0] - lo[0])) < 0.012))] *= 0.4
     elif pattern == "cabin":
@@ -105,6 +109,12 @@ def box_surface(mat: Material, axis: np.ndarray, sign: np.ndarray, q: np.ndarray
         radius = np.hypot(u - 0.5, v - 0.5)
         paint(side & (radius < 0.28), np.asarray(mat.colour2), 0.3)
         albedo[side & (radius > 0.5)] *= 0.35
+    elif pattern == "sleeve":
+        paint(v > 0.45, np.asarray(mat.colour2))
+    elif pattern in ("trousers", "skirt"):
+        if pattern == "skirt":
+            paint(_between(v, 0.45, 0.93), np.asarray(mat.colour2))
+        paint(v > 0.93, DARK * 1.3)
     elif pattern == "head":
         hair = top | (v < 0.3) | (back & (v < 0.75))
         paint(hair, np.asarray(mat.colour2))
