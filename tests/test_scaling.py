@@ -144,10 +144,13 @@ def test_the_slurm_launcher_submits_one_task_per_device(tmp_path, monkeypatch):
 # ---- DDP ------------------------------------------------------------------------------------
 
 def test_two_ddp_processes_test_as_one_process_does(tmp_path, test_cache):
-    # global batch 13 of 27 training samples: shares of 7 and 6, and a last batch of 1 that
-    # leaves the second process an empty share; validation (7) and test (11) split unevenly.
-    # Augmentation is on: each process draws for the whole batch and keeps its share.
-    args = [*TINY_RUN, "logger=none", "datamodule.batch_size=13", "trainer.accelerator=cpu"]
+    # global batch 13 of 27 training samples (12 cars kept): shares of 7 and 6, and a last
+    # batch of 1 that leaves the second process an empty share; validation (7) and test (19)
+    # split unevenly. Augmentation is on: each process draws for the whole batch and keeps its
+    # share.
+    tiny = [a for a in TINY_RUN if not a.startswith("sampling.majority_size=")]
+    args = [*tiny, "sampling.majority_size=12", "logger=none", "datamodule.batch_size=13",
+            "trainer.accelerator=cpu"]
     one = train_cli([*args, f"hydra.run.dir={tmp_path / 'one'}"], tmp_path, test_cache)
     assert one.returncode == 0, one.stderr[-3000:]
     two = train_cli([*args, "trainer=ddp", "trainer.devices=2",
