@@ -179,6 +179,9 @@ class RunSpec:
         _build("backbone", check_input_settings, cfg.backbone.name,
                cfg.backbone.get("input_size"),
                None if cfg.backbone.get("taps") is None else list(cfg.backbone.taps))
+        if cfg.backbone.pretrained and cfg.backbone.weights not in (None, ""):
+            raise ConfigError("backbone.weights: give one source of weights, a file or "
+                              "backbone.pretrained=true, not both")
         if cfg.fast_path and not cfg.backbone.freeze:
             raise ConfigError("fast_path: needs a frozen backbone (backbone.freeze=true)")
         module = {

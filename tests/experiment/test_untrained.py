@@ -30,5 +30,6 @@ def test_an_untrained_model_is_marked_and_left_out_of_the_sweep_figures(tmp_path
     summary = collect(sweep)
     assert [job.status for job in summary.jobs] == ["finished", "untrained"]
     assert [job.folder.name for job in summary.failed] == ["1"]
-    assert list(summary.classwise) == ["+trainer.limit_train_batches=1.0", "Monodepth2"]
+    assert list(summary.classwise) == ["+trainer.limit_train_batches=1.0", "Monodepth2",
+                                      "pinhole prior"]
     assert "1 job(s) did not finish" in (sweep / "sweep_results.md").read_text()

@@ -16,7 +16,7 @@ import torch
 import yaml
 from conftest import ROOT
 
-TINY = ["experiment=demo", "data=synthetic_tiny", "sampling.majority_size=20",
+TINY = ["experiment=demo_convnext", "data=synthetic_tiny", "sampling.majority_size=20",
         "trainer.enable_progress_bar=false", "logger=none", "threads=1"]
 
 
@@ -149,7 +149,7 @@ def test_resume_keeps_the_overrides_and_writes_into_the_run_folder(killed_run, t
                        {"PYTHONPATH": str(ROOT / "tests")})
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "resuming from" in proc.stdout + proc.stderr
-    assert "experiment=demo" in started and not any(o.startswith("resume=") for o in started)
+    assert TINY[0] in started and not any(o.startswith("resume=") for o in started)
     metrics = json.loads((folder / "metrics.json").read_text())["run"]
     assert metrics["overrides"] == started and metrics["resumed"] is True
     run = json.loads((folder / "run.json").read_text())

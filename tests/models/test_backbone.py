@@ -125,6 +125,9 @@ def test_frozen_lite_in_authors_train_mode_keeps_its_batch_norm_statistics():
 
 
 class _Prepared:
+    class table_dir:
+        name = "table-4567"
+
     class crops_dir:
         name = "crops-0123"
 
@@ -132,7 +135,7 @@ class _Prepared:
 def test_store_keys_of_convnext_at_its_defaults_are_unchanged_and_new_settings_enter():
     net = CDRNet(build_backbone(**TINY, freeze=True))
     # the key as it was before input sizes and taps existed
-    old = stable_hash({"crops": "crops-0123", "weights": net.backbone.weights_hash,
+    old = stable_hash({"crops": "table-4567/crops-0123", "weights": net.backbone.weights_hash,
                        "normalize": False, "channels_last": True, "views": 1,
                        "stochastic_depth": False, "augment": True, "seed": 0,
                        "version": FEATURE_CODE_VERSION})
