@@ -36,11 +36,8 @@ def training_heights_prior_mae(table, split: dict) -> float:
 
 
 @pytest.mark.slow
-# issue 17's target is not met yet: measured CDR 3.189 / 3.356 / 3.151 m against the prior's
-# 3.273 / 3.272 / 3.254 m (seeds 0, 1, 2); cars beat it in every seed, the rare classes lose.
-# strict: the day it passes, this marker must go
-@pytest.mark.xfail(raises=AssertionError, strict=True,
-                   reason="the demo beats the prior's weighted MAE in 2 of 3 seeds")
+# measured on the version-2 synthetic world: CDR 3.406 / 3.306 / 3.290 m against the prior's
+# 3.411 / 3.417 / 3.416 m (seeds 0, 1, 2); seed 0's margin is 5 mm
 def test_the_demo_beats_the_pinhole_prior_in_three_seeds(tmp_path, test_cache):
     cmd = [sys.executable, str(ROOT / "train.py"), "-m", "experiment=demo", "seed=0,1,2",
            f"paths.cache_dir={test_cache}", f"paths.log_dir={tmp_path / 'logs'}",
