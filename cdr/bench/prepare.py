@@ -102,45 +102,51 @@ def main(argv=None) -> dict:
     if args.reuse:
         with tempfile.TemporaryDirectory() as tmp:
             result = reuse_figures(args.source, Path(tmp), args.frames, args.workers)
-        print(f"frames {args.frames}, workers {args.workers}, objects {result['objects']}\n"
-              f"fresh prepare        {result['fresh_s']:8.3f} s\n"
-              f"no-change re-run     {result['no_change_s']:8.3f} s = "
-              f"{100 * result['no_change_fraction']:.2f} % of fresh (target <= 5 %)\n"
-              f"one label changed    {result['one_changed_s']:8.3f} s\n"
-              f"its chunk alone      {result['chunk_alone_s']:8.3f} s ({CHUNK_FRAMES} frames)\n"
-              f"changed / chunk      {result['one_changed_over_chunk']:8.2f} x (target <= 2)")
-        if args.json:
-            args.json.write_text(json.dumps(result, indent=2))
-        return result
+        report = (f"frames {args.frames}, workers {args.workers}, objects {result['objects']}\n"
+                  f"fresh prepare        {result['fresh_s']:8.3f} s\n"
+                  f"no-change re-run     {result['no_change_s']:8.3f} s = "
+                  f"{100 * result['no_change_fraction']:.2f} % of fresh (target <= 5 %)\n"
+                  f"one label changed    {result['one_changed_s']:8.3f} s\n"
+                  f"its chunk alone      {result['chunk_alone_s']:8.3f} s "
+                  f"({CHUNK_FRAMES} frames)\n"
+                  f"changed / chunk      {result['one_changed_over_chunk']:8.2f} x (target <= 2)")
+    else:
+        result = io_floor_figures(args.source, args.frames, args.workers)
+        report = (f"frames {args.frames}, workers {args.workers}, objects {result['objects']}\n"
+                  f"prepare   {result['prepare_frames_per_s']:7.1f} frames/s\n"
+                  f"I/O floor {result['io_floor_frames_per_s']:7.1f} frames/s\n"
+                  f"ratio     {result['ratio']:7.2f} (target >= 0.7)")
+    print(report)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def io_floor_figures(source: Path, frames: int, workers: int) -> dict:
+    """Prepare on `frames` frames against the I/O floor (reading every frame's files)."""
     with tempfile.TemporaryDirectory() as tmp:
-        root = repeated_root(args.source, Path(tmp) / "kitti", args.frames)
-        ids = [f"{i:06d}" for i in range(args.frames)]
+        root = repeated_root(source, Path(tmp) / "kitti", frames)
+        ids = [f"{i:06d}" for i in range(frames)]
         # alternate floor / prepare / floor and keep the better floor, so the ratio is not
         # flattered by a cold page cache on the first pass
         floors = []
         t0 = time.perf_counter()
-        list(map_frames(partial(_read_frame, str(root)), ids, args.workers, "io floor"))
+        list(map_frames(partial(_read_frame, str(root)), ids, workers, "io floor"))
         floors.append(time.perf_counter() - t0)
         spec = DataSpec(name="bench", root=str(root), cache_dir=str(Path(tmp) / "cache"),
-                        num_workers=args.workers)
+                        num_workers=workers)
         t0 = time.perf_counter()
         prepared = prepare(spec, CropSpec())
         t_prepare = time.perf_counter() - t0
         t0 = time.perf_counter()
-        list(map_frames(partial(_read_frame, str(root)), ids, args.workers, "io floor"))
+        list(map_frames(partial(_read_frame, str(root)), ids, workers, "io floor"))
         floors.append(time.perf_counter() - t0)
         n_objects = prepared.summary["objects"]["total"]
     floor = min(floors)
-    result = {"frames": args.frames, "workers": args.workers, "objects": n_objects,
-              "prepare_frames_per_s": args.frames / t_prepare,
-              "io_floor_frames_per_s": args.frames / floor,
+    result = {"frames": frames, "workers": workers, "objects": n_objects,
+              "prepare_frames_per_s": frames / t_prepare,
+              "io_floor_frames_per_s": frames / floor,
               "ratio": floor / t_prepare}
-    print(f"frames {args.frames}, workers {args.workers}, objects {n_objects}\n"
-          f"prepare   {result['prepare_frames_per_s']:7.1f} frames/s\n"
-          f"I/O floor {result['io_floor_frames_per_s']:7.1f} frames/s\n"
-          f"ratio     {result['ratio']:7.2f} (target >= 0.7)")
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
     return result
 
 
