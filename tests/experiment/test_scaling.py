@@ -143,6 +143,7 @@ def test_the_slurm_launcher_submits_one_task_per_device(tmp_path, monkeypatch):
 
 # ---- DDP ------------------------------------------------------------------------------------
 
+@pytest.mark.slow  # two processes of a whole training job: ≈ 23 s; the default suite stays under 5 min
 def test_two_ddp_processes_test_as_one_process_does(tmp_path, test_cache):
     # global batch 13 of 27 training samples (12 cars kept): shares of 7 and 6, and a last
     # batch of 1 that leaves the second process an empty share; validation (7) and test (19)

@@ -304,6 +304,7 @@ def train_mae(decoder: str, data: Batch, steps=250) -> float:
         return (m(data)[0] - data.distance).abs().mean().item()
 
 
+@pytest.mark.slow  # three overfitting runs: ≈ 14 s; the default suite stays under 5 min
 def test_base_decoder_overfits_far_better_than_dummy():
     # a fixed budget of 250 full-batch steps on 128 objects, a tiny backbone trained too
     data = pinhole_set()
