@@ -72,7 +72,6 @@ def test_a_sweep_ends_in_figures_and_a_table(tmp_path, test_cache):
     assert "pinhole prior (training heights)" in table and "pinhole prior (KITTI heights)" in table
 
 
-@pytest.mark.slow  # a two-job sweep and a collect: ≈ 12 s; the default suite stays under 5 min
 def test_a_failing_job_does_not_stop_the_figures(tmp_path, test_cache):
     # model.widths=[0] is refused at start: that job fails, the other runs
     proc = train_cli(["-m", "model.widths=[32],[0]", *TINY_RUN], tmp_path, test_cache)
@@ -93,7 +92,6 @@ def test_a_failing_job_does_not_stop_the_figures(tmp_path, test_cache):
     assert [j.status for j in summary.jobs] == ["finished", "failed"]
 
 
-@pytest.mark.slow  # three training runs, one killed: ≈ 18 s; the default suite stays under 5 min
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, test_cache):
     args = [*TINY_RUN, "trainer.max_epochs=4", "datamodule.batch_size=8", "logger=none"]
     straight = train_cli([*args, f"hydra.run.dir={tmp_path / 'straight'}"], tmp_path,
