@@ -114,3 +114,17 @@ def RunIf(*, cuda: bool = False):  # noqa: N802  (a marker factory, used as @Run
     if cuda and not torch.cuda.is_available():
         missing.append("a CUDA device")
     return pytest.mark.skipif(bool(missing), reason=f"needs {', '.join(missing)}")
+
+
+def link_raw_drive(kitti_raw_root: Path, raw: Path, drive: str) -> Path:
+    """A copy of the shared raw day under `raw` (calibration, images and scans of `drive` as
+    symlinks, so tests can add or damage files without touching ../shared); its day folder."""
+    day = raw / kitti_raw_root.name
+    day.mkdir(parents=True)
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+        (day / name).symlink_to(kitti_raw_root / name)
+    for sub in ("image_02/data", "velodyne_points/data"):
+        (day / drive / sub).mkdir(parents=True)
+        for f in (kitti_raw_root / drive / sub).iterdir():
+            (day / drive / sub / f.name).symlink_to(f)
+    return day

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import link_raw_drive
 
 from cdr.data.baseline import STEREO_SCALE, baseline_depth, read_scaled_disparity
 from cdr.data.crops import CropSpec
@@ -155,17 +156,9 @@ def test_without_baseline_files_the_column_stays_empty(kitti_raw_root, tmp_path)
 def test_detections_beside_the_images(kitti_raw_root, tmp_path):
     # a copy of the drive with YOLO files next to the images
     raw = tmp_path / "raw"
-    src = kitti_raw_root
-    (raw / DATE).mkdir(parents=True)
-    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
-        (raw / DATE / name).symlink_to(src / name)
-    for sub in ("image_02/data", "velodyne_points/data"):
-        (raw / DATE / DRIVE / sub).mkdir(parents=True)
-        for f in (src / DRIVE / sub).iterdir():
-            (raw / DATE / DRIVE / sub / f.name).symlink_to(f)
-        if sub.startswith("image"):
-            for f in (src / DRIVE / sub).iterdir():
-                (raw / DATE / DRIVE / sub / f"{f.stem}.txt").write_text(DETECTIONS)
+    images = link_raw_drive(kitti_raw_root, raw, DRIVE) / DRIVE / "image_02" / "data"
+    for f in (kitti_raw_root / DRIVE / "image_02" / "data").iterdir():
+        (images / f"{f.stem}.txt").write_text(DETECTIONS)
     spec = DataSpec(name="beside", root=str(raw), layout="kitti_raw", boxes="detections",
                     detections="beside", cache_dir=str(tmp_path / "cache"), num_workers=0)
     t = prepare(spec, CropSpec()).load_table()

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
+from conftest import link_raw_drive
 
 import cdr.data.prepare as prep
 from cdr.data.crops import CropSpec
@@ -203,13 +204,7 @@ def test_raw_day_calibration_and_disparity_changes_are_seen(kitti_raw_root, tmp_
     when it changes; a changed Monodepth2 file re-reads its frame only."""
     date, drive = kitti_raw_root.name, "2011_09_26_drive_0000_sync"
     raw, det, disp = tmp_path / "raw", tmp_path / "yolo", tmp_path / "md2"
-    (raw / date).mkdir(parents=True)
-    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
-        (raw / date / name).symlink_to(kitti_raw_root / name)
-    for sub in ("image_02/data", "velodyne_points/data"):
-        (raw / date / drive / sub).mkdir(parents=True)
-        for f in (kitti_raw_root / drive / sub).iterdir():
-            (raw / date / drive / sub / f.name).symlink_to(f)
+    link_raw_drive(kitti_raw_root, raw, drive)
     frames = sorted(p.stem for p in (raw / date / drive / "image_02" / "data").iterdir())
     (det / date / drive).mkdir(parents=True)
     (disp / date / drive).mkdir(parents=True)
