@@ -27,7 +27,8 @@ KITTI_ARGS = data=kitti_raw data.root=$(KITTI) \
 FIGURES := fig3a fig3b fig3c fig4a fig4b
 
 .DEFAULT_GOAL := help
-.PHONY: help install test test-all lint train synthetic realism tensorboard clean-cache reproduce \
+.PHONY: help install test test-all lint train synthetic realism eval-real sim2real tensorboard \
+	clean-cache reproduce \
 	$(FIGURES)
 
 help: ## list the targets
@@ -61,6 +62,20 @@ synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 
 REAL ?= ../shared/data/kitti/object
 realism: $(STAMP) ## the demo's synthetic world beside real KITTI frames (REAL=<object root>) -> logs/realism/
 	$(PY) -m cdr.synthetic.realism --real $(REAL) --synthetic synthetic_demo --out logs/realism
+
+# sim-to-real: RUN a trained run folder; SEEDS the repeats of `make sim2real`
+RUN ?=
+SEEDS ?= 0 1 2
+SIM2REAL_DIR := logs/sim2real/$(shell date +%Y-%m-%d_%H-%M-%S)
+eval-real: $(STAMP) ## test a trained run (RUN=<run folder>) on real KITTI label boxes (REAL=) beside both priors
+	$(PY) eval.py ckpt=$(RUN) data=kitti_object data.root=$(abspath $(REAL)) data.boxes=labels split=all
+
+sim2real: $(STAMP) ## train experiment=sim2real on synthetic label boxes (SEEDS=0 1 2), test each on real frames (REAL=) -> logs/sim2real/
+	@for s in $(SEEDS); do \
+	  $(PY) train.py experiment=sim2real seed=$$s hydra.run.dir=$(SIM2REAL_DIR)/seed$$s || exit 1; \
+	  $(PY) eval.py ckpt=$(SIM2REAL_DIR)/seed$$s data=kitti_object data.root=$(abspath $(REAL)) \
+	    data.boxes=labels split=all hydra.run.dir=$(SIM2REAL_DIR)/seed$$s/real || exit 1; \
+	done; $(PY) -m cdr.experiment.sim2real $(SIM2REAL_DIR)
 
 fig3a: $(STAMP) ## Figure 3a: downsampling rnd / NM1 / NM2 (MSE), 5 seeds (KITTI=... PROTOCOL=...)
 fig3b: $(STAMP) ## Figure 3b: loss MSE / WKLD, 5 seeds

@@ -190,6 +190,8 @@ class RunSpec:
             "widths": list(cfg.model.widths), "normalize": protocol.normalize,
             "lr": float(cfg.model.lr), "save_backbone": cfg.model.save_backbone,
             "channels_last": bool(cfg.model.channels_last), "focal": protocol.focal,
+            "box_inputs": bool(cfg.model.get("box_inputs", False)),
+            "image_features": bool(cfg.model.get("image_features", True)),
             "protocol": protocol.name,
             "beta": float(cfg.beta), "seed": int(cfg.seed)}
         dm = cfg.datamodule

@@ -13,7 +13,10 @@ metrics.json, schema version 1:
     run             seed, protocol, config overrides, git commit, package versions, and
                     whatever the caller adds (checkpoint, data set, timings)
 predictions.csv: object_id, cls, class, distance, prediction, sigma, baseline, prior,
-prior_kitti (metres; empty where not applicable)."""
+prior_kitti (metres; empty where not applicable).
+comparison.md: the model beside both pinhole priors (and the baseline where the objects have
+one), MAE per class and per distance bin with counts: how a result is read (a model that does
+not beat the prior has learned nothing)."""
 
 from __future__ import annotations
 
@@ -77,7 +80,50 @@ def write_results(out_dir: str | Path, metrics: dict, rows: dict[str, torch.Tens
                "run": {"git_commit": git_commit(), "packages": package_versions(), **run}}
     atomic_write_json(out_dir / "metrics.json", payload)
     atomic_write_text(out_dir / "predictions.csv", format_predictions(rows))
+    atomic_write_text(out_dir / "comparison.md", comparison_table(metrics))
     return out_dir / "metrics.json"
+
+
+#: the reference columns of comparison.md: metrics key -> heading
+REFERENCES = {"prior": "prior, training heights", "prior_kitti": "prior, KITTI heights",
+              "baseline": "Monodepth2-like"}
+
+
+def comparison_table(metrics: dict) -> str:
+    """Markdown: weighted and unweighted MAE, then MAE per class and per distance bin, of the
+    model and of each reference present (the baseline on its own objects, so its n differs)."""
+    refs = [k for k in REFERENCES if metrics.get(k, {}).get("n")]
+    head = ["", "n", "CDR", *(REFERENCES[k] for k in refs)]
+    if "baseline" in refs:
+        head.insert(head.index(REFERENCES["baseline"]), "n (baseline)")
+
+    def row(label: str, n, values: list) -> str:
+        cells = [label, str(n)]
+        for key, value in zip(["cdr", *refs], values):
+            if key == "baseline":
+                cells.append(str(value[1]))
+                value = value[0]
+            cells.append("" if value is None else f"{value:.2f}")
+        return "| " + " | ".join(cells) + " |"
+
+    def entry(source: dict, group: str, name: str, key: str):
+        part = source.get(group, {}).get(name, {})
+        value = part.get("mae")
+        return (value, part.get("count", 0)) if key == "baseline" else value
+
+    lines = ["MAE in metres; weighted = over all objects, unweighted = mean of the classes' MAEs.",
+             "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for avg in ("mae_weighted", "mae_unweighted"):
+        values = [metrics[avg]] + [(metrics[k][avg], metrics[k]["n"]) if k == "baseline"
+                                   else metrics[k][avg] for k in refs]
+        lines.append(row(avg.removeprefix("mae_"), metrics["n"], values))
+    for group in ("per_class", "per_bin"):
+        for name, part in metrics[group].items():
+            if not part.get("count"):
+                continue
+            values = [part["mae"]] + [entry(metrics[k], group, name, k) for k in refs]
+            lines.append(row(name + (" m" if group == "per_bin" else ""), part["count"], values))
+    return "\n".join(lines) + "\n"
 
 
 def format_predictions(rows: dict[str, torch.Tensor]) -> str:

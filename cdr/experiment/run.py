@@ -29,7 +29,13 @@ from cdr.data.prepare import Prepared, prepare
 from cdr.errors import ConfigError, DataError
 from cdr.experiment.config import DataSettings, RunSpec
 from cdr.experiment.distributed import check_launch, is_global_zero
-from cdr.experiment.results import git_commit, metrics_by_split, package_versions, write_results
+from cdr.experiment.results import (
+    comparison_table,
+    git_commit,
+    metrics_by_split,
+    package_versions,
+    write_results,
+)
 from cdr.io import atomic_write_json
 from cdr.metrics import scalars
 from cdr.training.datamodule import CDRDataModule
@@ -335,5 +341,6 @@ def evaluate(cfg: DictConfig) -> dict:
     write_test_results(out, model, prepared, run={
         "checkpoint": str(ckpt), "data": {"name": cfg.data.name, "table": str(prepared.table_path)},
         "split": cfg.split, "test_set": datamodule.test_set, "overrides": overrides(cfg)})
-    log.info("%s; results in %s", side_by_side(model.test_results), out / "metrics.json")
+    log.info("%s; results in %s\n%s", side_by_side(model.test_results), out / "metrics.json",
+             comparison_table(model.test_results))
     return model.test_results

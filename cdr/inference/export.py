@@ -27,6 +27,7 @@ from torch import nn
 from torch.export import Dim, ExportedProgram
 
 from cdr.data.crops import NOMINAL_SIZE
+from cdr.errors import ConfigError
 from cdr.inference.predictor import TRAINING_SIZE_TOLERANCE, FrameDistances, Predictor, working_grid
 from cdr.losses import sigma_metres
 
@@ -79,6 +80,10 @@ def export_program(model, frames: torch.Tensor, boxes: torch.Tensor,
     the training path the program accepts every frame size within the training tolerance."""
     height, width = frames.shape[-2:]
     net = _net(model)
+    if net.box_inputs:
+        # the program's signature has no class input yet
+        raise ConfigError("export: this model takes each box's class (model.box_inputs), "
+                          "which the exported program cannot take yet; use predict.py")
     grid = working_grid(width, height, net.crop)
     wrapped = DistancesInMetres(FrameDistances(net, grid)).eval()
     frame_dims = None

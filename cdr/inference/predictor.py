@@ -51,6 +51,7 @@ from cdr.data.boxes import (
 )
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_resized, resize_frames
 from cdr.data.readers import projection_matrix, read_key_value_file
+from cdr.errors import DataError
 from cdr.losses import sigma_metres
 from cdr.models.decoders import KITTI_NORMALISED_FOCAL
 from cdr.training.module import load_module, read_checkpoint, resolve_checkpoint
@@ -94,11 +95,12 @@ class FrameDistances(nn.Module):
         self.grid = None if grid is None else (int(grid[0]), int(grid[1]))
 
     def forward(self, frames: torch.Tensor, boxes: torch.Tensor, frame_index: torch.Tensor,
-                fx: torch.Tensor, fy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                fx: torch.Tensor, fy: torch.Tensor, cls: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         if self.grid is None:
-            return self.net.forward_frames(frames, boxes, frame_index, fx, fy)
+            return self.net.forward_frames(frames, boxes, frame_index, fx, fy, cls)
         crops = self.crops(frames, boxes, frame_index)
-        return self.net(boxes.float(), _frame_size(frames, boxes), fx, fy, crops=crops)
+        return self.net(boxes.float(), _frame_size(frames, boxes), fx, fy, crops=crops, cls=cls)
 
     def crops(self, frames: torch.Tensor, boxes: torch.Tensor,
               frame_index: torch.Tensor) -> torch.Tensor:
@@ -252,6 +254,15 @@ class Predictor:
         with torch.inference_mode():
             return self.frame_model(width, height).crops(frame, box_t, index).cpu()
 
+    def _classes(self, boxes: list[BoxInput], name: str) -> torch.Tensor:
+        """The boxes' class ids, which a model with box inputs needs."""
+        missing = [n for n, b in enumerate(boxes, start=1) if b.cls is None]
+        if missing:
+            raise DataError(name or "boxes", f"box {missing[0]} has no class, and this model "
+                            f"(model.box_inputs) takes each box's class: give boxes with a class "
+                            f"(\"class\" in boxes JSON, a detector's or a label file's boxes)")
+        return torch.tensor([b.cls for b in boxes], dtype=torch.int64, device=self.device)
+
     def _tensors(self, image: np.ndarray, boxes: list[BoxInput]):
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"image: expected an (H, W, 3) uint8 RGB array, got {image.dtype} "
@@ -280,9 +291,10 @@ class Predictor:
         frame, box_t, index = self._tensors(image, kept)
         focal_x = torch.full((len(kept),), fx, device=self.device)
         focal_y = torch.full((len(kept),), fy, device=self.device)
+        cls = self._classes(kept, name) if self.net.box_inputs else None
         with torch.inference_mode():
             distance, alpha = self.frame_model(width, height)(frame, box_t, index, focal_x,
-                                                             focal_y)
+                                                             focal_y, cls)
             sigma = sigma_metres(alpha) if self.with_sigma else None
         distance = distance.cpu().tolist()
         sigma = sigma.cpu().tolist() if sigma is not None else [None] * len(kept)

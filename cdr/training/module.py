@@ -55,7 +55,8 @@ class CDRModule(L.LightningModule):
                  lr: float = 5e-4, save_backbone: bool | str = "auto",
                  channels_last: bool = True, protocol: str = "", beta: float | None = None,
                  seed: int = 0, camera: dict | None = None, focal: str = "calib",
-                 prior_heights: Sequence[float] | None = None):
+                 prior_heights: Sequence[float] | None = None, box_inputs: bool = False,
+                 image_features: bool = True):
         super().__init__()
         if loss not in LOSS_FUNCTIONS:
             raise ValueError(f"loss: must be one of {sorted(LOSS_FUNCTIONS)}, got {loss!r}")
@@ -71,7 +72,8 @@ class CDRModule(L.LightningModule):
         # ConvNeXt for ImageNet's; an EfficientNet-Lite always takes TF-Lite's
         self.net = CDRNet(build_backbone(**dict(backbone), normalize=normalize),
                           decoder=decoder, widths=widths, crop=CropSpec.from_dict(crop),
-                          channels_last=channels_last, focal=focal)
+                          channels_last=channels_last, focal=focal, box_inputs=box_inputs,
+                          image_features=image_features)
         self.register_buffer("class_weights", torch.tensor(list(class_weights),
                                                            dtype=torch.float32))
         self.loss_fn = LOSS_FUNCTIONS[loss]
@@ -92,7 +94,7 @@ class CDRModule(L.LightningModule):
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         return self.net(batch.box, batch.frame_size, batch.fx, batch.fy, crops=batch.crops,
-                        features=batch.features)
+                        features=batch.features, cls=batch.cls)
 
     def model_step(self, batch: Batch):
         pred, alpha = self(batch)

@@ -187,6 +187,13 @@ def test_eval_tests_a_checkpoint_on_real_frames(tmp_path, test_cache, kitti_obje
     assert result["metrics"]["baseline"] == {"n": 0}  # no Monodepth2 files for these frames
     rows = (tmp_path / "eval" / "predictions.csv").read_text().splitlines()
     assert len(rows) == 65
+    # comparison.md: the model and both priors per class, as metrics.json has them
+    car = next(line for line in (tmp_path / "eval" / "comparison.md").read_text().splitlines()
+               if line.startswith("| car |"))
+    m = result["metrics"]
+    assert car == (f"| car | 46 | {m['per_class']['car']['mae']:.2f} | "
+                   f"{m['prior']['per_class']['car']['mae']:.2f} | "
+                   f"{m['prior_kitti']['per_class']['car']['mae']:.2f} |")
     # both priors on the same 64 objects; the training heights are the checkpoint's
     metrics = result["metrics"]
     assert metrics["prior"]["n"] == metrics["prior_kitti"]["n"] == 64

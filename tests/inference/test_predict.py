@@ -276,3 +276,36 @@ def test_predict_exits_non_zero_when_nothing_is_written_and_strict_on_any_proble
     assert strict.returncode == 1, strict.stderr[-2000:]
     assert strict.stderr.splitlines()[-1].startswith("error: strict: 19 problems (")
     assert (tmp_path / "out" / "000000.json").is_file()
+
+
+def test_a_model_with_box_inputs_takes_each_box_class(kitti_object_prepared, kitti_object_root,
+                                                      tmp_path):
+    from cdr.inference.export import example_inputs, export_program
+    from cdr.inference.predictor import BoxInput
+
+    torch.manual_seed(0)
+    module = CDRModule(backbone=TINY, crop=CROP, class_weights=[1.0] * 7, lr=5e-3,
+                       box_inputs=True, image_features=False)
+    trainer = L.Trainer(max_steps=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False,
+                        accelerator="cpu", default_root_dir=tmp_path)
+    table = kitti_object_prepared.load_table()
+    batch = make_batch(meta_from_table(table), torch.arange(len(table["frame"])),
+                       crops=torch.from_numpy(kitti_object_prepared.load_crops("pool")))
+    trainer.fit(module, DataLoader([0], batch_size=None, collate_fn=lambda _: batch))
+    trainer.save_checkpoint(tmp_path / "box.ckpt")
+    predictor = Predictor.load(tmp_path / "box.ckpt")
+    with torch.no_grad():
+        expected, _ = CDRModule.load_from_checkpoint(tmp_path / "box.ckpt").eval()(batch)
+    first = int(np.flatnonzero(table["frame"] == table["frame"][0])[0])
+    stem = str(table["frame"][first])
+    split = kitti_object_root / "training"
+    image = read_image_rgb(split / "image_2" / f"{stem}.png")
+    box = tuple(int(table[k][first]) for k in ("x1", "y1", "x2", "y2"))
+    result = predictor(image, [BoxInput(box, int(table["cls"][first]))],
+                       calib=split / "calib" / f"{stem}.txt")
+    assert result.objects[0].distance == pytest.approx(float(expected[first]), rel=1e-5)
+    with pytest.raises(ValueError, match="box 1 has no class"):
+        predictor(image, [box], calib=split / "calib" / f"{stem}.txt")
+    with pytest.raises(ConfigError, match="model.box_inputs"):
+        export_program(predictor, *example_inputs(1242, 375, 2))

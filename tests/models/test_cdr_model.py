@@ -16,7 +16,7 @@ from cdr.data.crops import CropSpec
 from cdr.data.prepare import DataSpec, prepare
 from cdr.data.readers import read_image_rgb
 from cdr.models.backbone import build_backbone
-from cdr.models.cdr import CDRNet
+from cdr.models.cdr import BOX_GEOMETRY, BOX_INPUTS, CDRNet, box_geometry
 from cdr.training.batch import Batch, make_batch, meta_from_table
 from cdr.training.module import BackboneMismatch, CDRModule
 
@@ -229,6 +229,70 @@ def test_focal_mode_is_kept_in_the_checkpoint_and_old_checkpoints_load_as_calib(
     del ckpt["hyper_parameters"]["focal"]
     torch.save(ckpt, tmp_path / "old.ckpt")
     assert CDRModule.load_from_checkpoint(tmp_path / "old.ckpt").net.focal == "calib"
+
+
+def test_box_geometry_by_hand():
+    # a 1000x400 frame, a box (100, 150)-(300, 250), normalised by the frame
+    box = torch.tensor([[100.0, 150.0, 300.0, 250.0], [0.0, 10.0, 50.0, 399.0]])
+    size = torch.tensor([[1000, 400], [1000, 400]])
+    g = box_geometry(box, size.float(), size)
+    assert g[0].tolist() == pytest.approx([math.log(0.2), math.log(0.25), -0.3, 0.125, 0.0])
+    assert g[1, 4] == 1.0  # touches the left edge: a truncated object
+    assert g.shape == (2, len(BOX_GEOMETRY))
+
+
+def test_box_inputs_reach_the_head_only_when_asked():
+    torch.manual_seed(0)
+    features = torch.randn(1, 64).repeat(2, 1)
+    # two boxes of the same size at other places: same features, same w and h for the decoder
+    box = torch.tensor([[100.0, 150.0, 300.0, 250.0], [600.0, 200.0, 800.0, 300.0]])
+    size = torch.tensor([[1242, 375], [1242, 375]])
+    f = torch.full((2,), 720.0)
+    plain = tiny_net()
+    assert plain.regression.layers[0].in_features == 64
+    d, _ = plain(box, size, f, f, features=features)
+    assert d[0] == d[1]  # the paper's head sees the features only
+    with_box = tiny_net(box_inputs=True)
+    assert with_box.regression.layers[0].in_features == 64 + len(BOX_INPUTS)
+    with pytest.raises(ValueError, match="takes each box's class"):
+        with_box(box, size, f, f, features=features)
+    cls = torch.tensor([2, 2])
+    d, _ = with_box(box, size, f, f, features=features, cls=cls)
+    assert d[0] != d[1]
+    # the class is an input too: the same box as another class gets another distance
+    box_same = box[:1].repeat(2, 1)
+    d, _ = with_box(box_same, size, f, f, features=features, cls=torch.tensor([0, 2]))
+    assert d[0] != d[1]
+    assert with_box.describe()["box_inputs"] is True
+
+
+def test_a_head_without_image_features_sees_the_box_inputs_alone():
+    net = tiny_net(box_inputs=True, image_features=False)
+    assert net.regression.layers[0].in_features == len(BOX_INPUTS)
+    box = torch.tensor([[100.0, 150.0, 300.0, 250.0]]).repeat(2, 1)
+    size = torch.tensor([[1242, 375], [1242, 375]])
+    f = torch.full((2,), 720.0)
+    crops = torch.randint(0, 256, (2, 3, 58, 58), dtype=torch.uint8)  # two different crops
+    d, _ = net(box, size, f, f, crops=crops, cls=torch.tensor([2, 2]))
+    assert d[0] == d[1]
+    assert net.describe()["image_features"] is False
+    with pytest.raises(ValueError, match="needs model.box_inputs=true"):
+        tiny_net(image_features=False)
+
+
+def test_box_inputs_are_kept_in_the_checkpoint_and_old_checkpoints_load_without(tmp_path):
+    m = module(box_inputs=True)
+    t = trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    t.fit(m, loader(random_batches(1)))
+    t.save_checkpoint(tmp_path / "m.ckpt")
+    assert CDRModule.load_from_checkpoint(tmp_path / "m.ckpt").net.box_inputs is True
+    ckpt = torch.load(tmp_path / "m.ckpt", weights_only=False)
+    del ckpt["hyper_parameters"]["box_inputs"]
+    state = ckpt["state_dict"]
+    first = "net.regression.layers.0.weight"
+    state[first] = state[first][:, :-len(BOX_INPUTS)]  # as a paper-head checkpoint has it
+    torch.save(ckpt, tmp_path / "old.ckpt")
+    assert CDRModule.load_from_checkpoint(tmp_path / "old.ckpt").net.box_inputs is False
 
 
 def test_validation_loss_uses_the_training_weights(tmp_path):
