@@ -130,7 +130,8 @@ SWEPT = {"demo": [{}], "demo_convnext": [{}], "fig3a": [{"sampling": v} for v in
          "fig3b": [{"loss": v} for v in ("mse", "wkld")],
          "fig3c": [{"cfactor": v} for v in ("0.3", "0.5")],
          "fig4a": [{"decoder": v} for v in ("base", "dummy")],
-         "fig4b": [{"beta": v} for v in ("0", "0.9", "0.99", "0.999")]}
+         "fig4b": [{"beta": v} for v in ("0", "0.9", "0.99", "0.999")],
+         "sim2real": [{}]}
 
 
 @pytest.mark.parametrize("experiment", sorted(SWEPT))
