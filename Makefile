@@ -13,22 +13,35 @@ STAMP := $(VENV)/.installed-$(EXTRAS)
 
 # The paper's figures on KITTI raw (see README): KITTI is the raw root, SPLITS Monodepth2's
 # splits/ folder, DETECTIONS and DISPARITIES the YOLOv5x and Monodepth2 output trees.
-# Without KITTI the figures run on the default data (synthetic_demo). ARGS: more overrides.
+# Without KITTI the figures run on the default data (synthetic_demo); DATA=synthetic runs
+# them on the KITTI-sized synthetic data set (reproduce=synthetic, protocol=clean by default)
+# into $(REPRODUCE_DIR)/<figure>-<protocol>. ARGS: more overrides.
 KITTI ?=
 SPLITS ?=
 DETECTIONS ?=
 DISPARITIES ?=
-PROTOCOL ?= authors
+DATA ?=
+ifneq ($(filter-out synthetic,$(DATA)),)
+$(error DATA: synthetic or nothing (the demo data, or KITTI=...); got $(DATA))
+endif
+PROTOCOL ?= $(if $(DATA),clean,authors)
+REPRODUCE_DIR ?= logs/reproduce_synthetic
+# the learning curve's training-set sizes (null: the whole train split)
+CURVE_SIZES ?= $(if $(DATA)$(KITTI),1500 3000 7000 14000 null,250 500 1000 null)
 ARGS ?=
 KITTI_ARGS = data=kitti_raw data.root=$(KITTI) \
 	'data.splits.pool=[$(SPLITS)/eigen_full/train_files.txt]' \
 	'data.splits.test=[$(SPLITS)/eigen_full/val_files.txt,$(SPLITS)/eigen/test_files.txt]' \
 	data.detections=$(DETECTIONS) $(if $(DISPARITIES),data.disparities=$(DISPARITIES))
 FIGURES := fig3a fig3b fig3c fig4a fig4b
+comma := ,
+space := $(subst ,, )
+# the overrides that put a figure (or the learning curve) on DATA=synthetic
+SYNTHETIC_ARGS = reproduce=synthetic hydra.sweep.dir=$(REPRODUCE_DIR)/$@-$(PROTOCOL)
 
 .DEFAULT_GOAL := help
 .PHONY: help install test test-all lint train synthetic realism eval-real sim2real tensorboard \
-	clean-cache reproduce \
+	clean-cache reproduce reproduce-synthetic learning-curve \
 	$(FIGURES)
 
 help: ## list the targets
@@ -82,10 +95,34 @@ fig3b: $(STAMP) ## Figure 3b: loss MSE / WKLD, 5 seeds
 fig3c: $(STAMP) ## Figure 3c: crop factor 0.3 / 0.5, 5 seeds
 fig4a: $(STAMP) ## Figure 4a: decoder base / dummy, 5 seeds
 fig4b: $(STAMP) ## Figure 4b: beta 0 / 0.9 / 0.99 / 0.999, 5 seeds
+learning-curve: $(STAMP) ## MAE against training objects, 3 seeds per size (DATA=synthetic; protocol=clean)
 $(FIGURES):
-	$(PY) train.py experiment=$@ protocol=$(PROTOCOL) $(if $(KITTI),$(KITTI_ARGS)) $(ARGS)
+	$(PY) train.py experiment=$@ protocol=$(PROTOCOL) $(if $(KITTI),$(KITTI_ARGS)) \
+	  $(if $(DATA),$(SYNTHETIC_ARGS)) $(ARGS)
+# (clean protocol only: the authors' split resamples before it splits)
+learning-curve:
+	$(PY) train.py experiment=learning_curve $(if $(KITTI),$(KITTI_ARGS)) \
+	  sampling.train_objects=$(subst $(space),$(comma),$(strip $(CURVE_SIZES))) \
+	  $(if $(DATA),$(SYNTHETIC_ARGS:-$(PROTOCOL)=-clean)) $(ARGS)
 
 reproduce: $(FIGURES) ## all five figures (KITTI= SPLITS= DETECTIONS= DISPARITIES= PROTOCOL=)
+
+# the paper's findings on the KITTI-sized synthetic data set, stage by stage, each stage's
+# wall time in $(REPRODUCE_DIR)/stages.tsv; a stage whose caches exist takes seconds
+reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (3b also under authors), the learning curve -> logs/reproduce_synthetic/
+	@mkdir -p $(REPRODUCE_DIR); stages=$(REPRODUCE_DIR)/stages.tsv; \
+	printf 'stage\tseconds\n' > $$stages; \
+	stage() { name=$$1; shift; start=$$(date +%s); echo "== $$name: $$*"; "$$@" || exit 1; \
+	  printf '%s\t%s\n' $$name $$(( $$(date +%s) - start )) >> $$stages; }; \
+	stage generate $(PY) -m cdr.synthetic synthetic && \
+	stage prepare $(PY) prepare.py data=synthetic && \
+	stage features $(PY) train.py reproduce=synthetic caches_only=true && \
+	stage features-cfactor0.5 $(PY) train.py reproduce=synthetic cfactor=0.5 caches_only=true && \
+	stage features-authors $(PY) train.py reproduce=synthetic protocol=authors caches_only=true && \
+	for target in $(FIGURES) learning-curve; do \
+	  stage $$target $(MAKE) --no-print-directory $$target DATA=synthetic || exit 1; done && \
+	stage fig3b-authors $(MAKE) --no-print-directory fig3b DATA=synthetic PROTOCOL=authors && \
+	cat $$stages
 
 tensorboard: $(STAMP) ## TensorBoard over every run and sweep in logs/
 	$(VENV)/bin/tensorboard --logdir logs

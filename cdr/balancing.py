@@ -54,6 +54,9 @@ class SamplingSpec:
     #: near-miss neighbours per car
     kn: int = NEAR_MISS_KN
     valid_fraction: float = 0.2
+    #: learning curves: train on this many of the train split's objects (whole groups, drawn
+    #: by the split seed, so smaller sets lie inside larger ones); None: all of them
+    train_objects: int | None = None
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -66,13 +69,18 @@ class SamplingSpec:
                              f"{self.oversample_factor}")
         if self.kn < 1:
             raise ValueError(f"sampling.kn: must be >= 1, got {self.kn}")
+        if self.train_objects is not None and self.train_objects < 1:
+            raise ValueError(f"sampling.train_objects: must be >= 1 or null, got "
+                             f"{self.train_objects}")
 
     @classmethod
     def from_dict(cls, values) -> SamplingSpec:
         """From a mapping holding every field, e.g. the `sampling` config node."""
         return cls(strategy=values["strategy"], majority_size=int(values["majority_size"]),
                    oversample_factor=int(values["oversample_factor"]), kn=int(values["kn"]),
-                   valid_fraction=float(values["valid_fraction"]))
+                   valid_fraction=float(values["valid_fraction"]),
+                   train_objects=None if values.get("train_objects") is None
+                   else int(values["train_objects"]))
 
 
 def _class_counts(cls: np.ndarray) -> np.ndarray:
@@ -245,13 +253,16 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
                  weight_counts: str, majority_size: int = SamplingSpec.majority_size,
                  oversample_factor: int = SamplingSpec.oversample_factor,
                  valid_fraction: float = SamplingSpec.valid_fraction, seed: int = 0,
-                 split_seed: int = 0, near_miss: NearMissFn | None = None) -> BalancedSplit:
+                 split_seed: int = 0, near_miss: NearMissFn | None = None,
+                 train_objects: int | None = None) -> BalancedSplit:
     """Train/valid rows of the pool for one run.
 
     cls: (N,) class ids of the pool (train + valid, never test); groups: (N,) drive or frame
     of each object (needed for `split="clean"`). `seed` draws the random downsampling and
     oversampling (a repeat's seed); `split_seed` the clean split alone. `near_miss` scores
-    car rows against minority rows for nm1/nm2 (`NearMissScorer`)."""
+    car rows against minority rows for nm1/nm2 (`NearMissScorer`). `train_objects` keeps
+    that many of the clean split's train objects (`train_subset`) before resampling; the
+    valid side stays whole, so every size of a learning curve is validated alike."""
     check_choice("sampling.strategy", strategy, STRATEGIES)
     check_choice("protocol.split", split, SPLITS)
     check_choice("protocol.oversample", oversample, OVERSAMPLING)
@@ -266,6 +277,9 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
     if split == "authors" and not np.isclose(round(1 / valid_fraction) * valid_fraction, 1):
         raise ValueError(f"protocol.split=authors needs sampling.valid_fraction = 1/k "
                          f"(k-fold); got {valid_fraction}")
+    if train_objects is not None and split != "clean":
+        raise ValueError("sampling.train_objects needs protocol.split=clean (the authors' "
+                         "split resamples before it splits)")
     if strategy in NEAR_MISS_STRATEGIES and near_miss is None:
         raise ValueError(f"sampling.strategy={strategy} needs a near-miss scorer")
     cls = np.asarray(cls, dtype=np.int64)
@@ -279,7 +293,8 @@ def balance_pool(cls, groups=None, *, strategy: str, split: str, oversample: str
         if groups is None:
             raise ValueError("protocol.split=clean needs the group (drive or frame) of "
                              "every object")
-        out = _balance_clean(resample, groups, int(majority_size), valid_fraction, split_seed)
+        out = _balance_clean(resample, groups, int(majority_size), valid_fraction, split_seed,
+                             train_objects)
     counts = _weight_counts(resample, out, weight_counts)
     train, train_is_copy, valid, valid_is_copy = (out.train, out.train_is_copy, out.valid,
                                                   out.valid_is_copy)
@@ -367,12 +382,29 @@ def _balance_authors(r: _Resampler, majority_size: int, valid_fraction: float) -
     return _Sides(train, is_copy[train_pos], valid, is_copy[valid_pos], kept_cars, report)
 
 
+def train_subset(groups, train_mask: np.ndarray, size: int, split_seed: int) -> np.ndarray:
+    """The train-side objects of a learning-curve point: whole groups of the train side, in
+    an order shuffled by `split_seed`, as many as keep the total at or below `size` (at least
+    one group). The order is the same for every size, so a smaller set lies inside a larger."""
+    groups = np.asarray(groups)
+    if size > int(train_mask.sum()):
+        raise ValueError(f"sampling.train_objects: {size} is more than the train split's "
+                         f"{int(train_mask.sum())} objects (null: all of them)")
+    names, counts = np.unique(groups[train_mask], return_counts=True)
+    order = np.random.default_rng(split_seed).permutation(len(names))
+    taken = max(1, int(np.searchsorted(np.cumsum(counts[order]), size, side="right")))
+    return train_mask & np.isin(groups, names[order[:taken]])
+
+
 def _balance_clean(r: _Resampler, groups, majority_size: int, valid_fraction: float,
-                   split_seed: int) -> _Sides:
+                   split_seed: int, train_objects: int | None = None) -> _Sides:
     """[clean] split by group first, then downsample each side and oversample train only."""
     rows, is_car = r.rows, r.is_car
     train_mask, valid_mask, split_report = split_clean(groups, r.cls, valid_fraction,
                                                        split_seed)
+    if train_objects is not None:
+        train_mask = train_subset(groups, train_mask, train_objects, split_seed)
+        split_report["train_objects"] = int(train_mask.sum())
     train_cars, valid_cars = rows[train_mask & is_car], rows[valid_mask & is_car]
     train_minority, valid_minority = rows[train_mask & ~is_car], rows[valid_mask & ~is_car]
     if r.strategy == "none":

@@ -18,6 +18,8 @@ defaults:
   - logger: tensorboard
   - callbacks: default
   - experiment: null
+  # the paper's figures on another data set at its scale: reproduce=synthetic
+  - reproduce: null
   - hparams_search: null
   - debug: null
   - optional local: default
@@ -44,3 +46,6 @@ resume: null
 optimized_metric: val/mae_weighted
 # run the test set after training
 test: true
+# build the caches this job reads (generated data, object table, crops, the fast path's
+# feature store) and stop, training nothing: warm them before a sweep or a cluster job
+caches_only: false

@@ -211,6 +211,8 @@ def test_none_keeps_everything(protocol):
     (dict(strategy="nm2", near_miss=lambda c, m, v: np.zeros(len(c)), cls=[2, 2, 2, 2],
           groups=["a", "a", "b", "b"]), "sampling.strategy=nm2 needs minority objects"),
     (dict(groups=None), "protocol.split=clean needs the group"),
+    (dict(train_objects=2, **AUTHORS), "sampling.train_objects needs protocol.split=clean"),
+    (dict(train_objects=7), "sampling.train_objects: 7 is more than the train split's"),
 ])
 def test_impossible_settings(kwargs, key):
     settings = dict(cls=[2, 2, 0, 1, 2, 0], groups=["a", "a", "b", "b", "c", "c"],
@@ -219,6 +221,41 @@ def test_impossible_settings(kwargs, key):
     with pytest.raises(ValueError, match=key) as err:
         balance_pool(settings.pop("cls"), settings.pop("groups"), **settings)
     assert "\n" not in str(err.value)
+
+
+def test_train_subset_takes_whole_groups_in_one_order_for_every_size():
+    # train side: groups a (3 objects), b (1), c (2), d (4); e is valid. Seed 0 permutes the
+    # 4 sorted names as rng.permutation(4) — the order is read from numpy, the prefix rule
+    # is checked by hand: keep groups while the running total stays <= size
+    groups = np.array(list("aaabccddddee"))
+    train = groups != "e"
+    order = np.array(list("abcd"))[np.random.default_rng(0).permutation(4)]
+    sizes = {"a": 3, "b": 1, "c": 2, "d": 4}
+    totals = np.cumsum([sizes[g] for g in order])
+    kept_before = set()
+    for size in range(1, 11):
+        kept = balancing.train_subset(groups, train, size, split_seed=0)
+        n_groups = max(1, int((totals <= size).sum()))
+        assert set(groups[kept]) == set(order[:n_groups]), size
+        assert not kept[~train].any()  # the valid side is never touched
+        assert kept_before <= set(groups[kept])  # nested: a larger set holds the smaller
+        kept_before = set(groups[kept])
+    assert kept_before == set("abcd")
+
+
+def test_train_objects_shrinks_train_and_keeps_valid():
+    cls, groups = synthetic_pool(600)
+    full = balance_pool(cls, groups, strategy="none", split_seed=3, **CLEAN)
+    part = balance_pool(cls, groups, strategy="none", split_seed=3, train_objects=500, **CLEAN)
+    assert sorted(part.valid) == sorted(full.valid)
+    assert set(part.train) < set(full.train)
+    assert 500 - 11 < len(part.train) <= 500  # whole frames of at most 11 objects
+    assert part.report["split"]["train_objects"] == len(part.train)
+    assert part.weight_counts.tolist() == counts(cls[part.train]).tolist()
+    # under rnd the subset's cars are downsampled as usual (here fewer than the target: all)
+    rnd = balance_pool(cls, groups, strategy="rnd", majority_size=7000, split_seed=3,
+                       train_objects=500, **CLEAN)
+    assert set(rnd.train[~rnd.train_is_copy]) == set(part.train)
 
 
 # ----------------------------------------------------------------------------------------------

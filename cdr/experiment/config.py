@@ -150,6 +150,9 @@ class RunSpec:
         protocol = protocol_spec(cfg.protocol)  # first: crop settings interpolate it
         prepare = DataSettings.from_config(cfg)
         sampling = sampling_spec(cfg.sampling)
+        if sampling.train_objects is not None and protocol.split != "clean":
+            raise ConfigError("sampling.train_objects: needs protocol=clean (the authors' split "
+                              "resamples the pool before it splits)")
         if cfg.loss.name not in LOSSES:
             raise ConfigError(f"loss.name: must be one of {LOSSES}, got {cfg.loss.name!r}")
         if cfg.decoder.name not in DECODERS:

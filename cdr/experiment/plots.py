@@ -56,8 +56,9 @@ def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: st
                 heights.append(s.mean[cat])
                 errs.append(s.spread.get(cat, 0.0))
         style = styles.get(id(s))
+        # a swept setting's bars are means over its runs: n in the legend
         ax.bar(xs, heights, width, yerr=None if style else errs, capsize=3,
-               label=s.name, color=style["color"] if style else None,
+               label=s.name if style else f"{s.name} (n={s.n_runs})", color=style["color"] if style else None,
                hatch=style["hatch"] if style else None, edgecolor="0.3" if style else None)
         drawn[s.name] = dict(zip([c for c in categories if c in s.mean
                                   and np.isfinite(s.mean[c])], heights))
@@ -77,5 +78,50 @@ def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: st
     ax.margins(y=0.05)
     top = max([v for d in drawn.values() for v in d.values()] + [1.0])
     ax.set_ylim(0, top * (1.35 + 0.08 * len(everything)))  # room for the corner text
+    fig.tight_layout()
+    return fig, drawn
+
+
+@dataclass
+class CurvePoint:
+    """One size of a learning curve: training objects, and the weighted and unweighted MAE
+    (mean, spread) over its runs."""
+    objects: float
+    weighted: tuple[float, float]
+    unweighted: tuple[float, float]
+    n_runs: int
+
+
+def curve_plot(points: list[CurvePoint], title: str, baseline: Series | None = None,
+               prior: Series | None = None):
+    """MAE against the number of training objects (log axis): the weighted and the
+    unweighted MAE, mean ± spread over runs (n beside each point), the references as flat
+    lines. Returns (figure, drawn) with drawn = {line name: [(x, y), ...]}."""
+    points = sorted(points, key=lambda p: p.objects)
+    xs = [p.objects for p in points]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    drawn: dict[str, list[tuple[float, float]]] = {}
+    for kind, marker in (("weighted", "o"), ("unweighted", "s")):
+        ys = [getattr(p, kind)[0] for p in points]
+        ax.errorbar(xs, ys, yerr=[getattr(p, kind)[1] for p in points], marker=marker,
+                    capsize=3, label=f"CDR, {kind}")
+        drawn[f"CDR {kind}"] = list(zip(xs, ys))
+    for p in points:
+        ax.annotate(f"n={p.n_runs}", (p.objects, p.weighted[0]), textcoords="offset points",
+                    xytext=(4, 6), fontsize=7)
+    for ref, colour in ((baseline, "0.45"), (prior, "0.7")):
+        if ref is None:
+            continue
+        for kind, dash in (("weighted", "-"), ("unweighted", "--")):
+            value = getattr(ref, kind)[0]
+            ax.axhline(value, color=colour, linestyle=dash, label=f"{ref.name}, {kind}")
+            drawn[f"{ref.name} {kind}"] = [(x, value) for x in xs]
+    ax.set_xscale("log")
+    ax.set_xticks(xs, [f"{x:.0f}" for x in xs], rotation=30)
+    ax.minorticks_off()
+    ax.set_xlabel("training objects")
+    ax.set_ylabel("MAE (m)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig, drawn

@@ -70,6 +70,9 @@ def prepare_caches(cfg: DictConfig) -> None:
     spec = RunSpec.from_config(cfg)
     prepared = prepare_data(spec.prepare)
     if spec.fast_path:
+        # seeded as train() seeds before it builds the model: a random-init backbone gets the
+        # same weights, so the job finds this store under its key
+        L.seed_everything(int(cfg.seed), workers=True, verbose=False)
         features(spec, prepared, CDRModule(**spec.module_kwargs([1.0] * NUM_CLASSES)).net)
 
 
@@ -91,6 +94,12 @@ def run(cfg: DictConfig) -> float:
     so the other jobs and the sweep's figures go on (Hydra skips on_multirun_end when a job
     raises); alone, it raises."""
     cfg = resumed_config(cfg)
+    if cfg.get("caches_only"):
+        clock = time.time()
+        prepare_caches(cfg)
+        log.info("caches built or found in %.0f s (caches_only: nothing trained)",
+                 time.time() - clock)
+        return float("nan")
     out = Path(cfg.paths.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:

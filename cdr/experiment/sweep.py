@@ -9,6 +9,11 @@ After `python train.py -m <axis>=a,b seed=0,1,2,3,4` the sweep folder gets:
   both with each series' weighted and unweighted MAE (mean ± std) in the top-left corner;
 - `sweep_results.csv` / `sweep_results.md`: mean ± std over seeds, with counts, and rows for
   the baseline and both pinhole priors (training-split and KITTI heights);
+- a paired comparison across seeds in `sweep_results.md`: each series against the first,
+  the difference of the weighted and unweighted MAE seed by seed (mean ± std, and on how
+  many seeds the series is lower);
+- `learning_curve.png` / `learning_curve.md` when the sweep is over `sampling.train_objects`
+  alone (experiment=learning_curve): MAE against the training objects, references flat;
 - `sweep_summary.json`: the jobs, which failed and why;
 - `tensorboard/`: both figures as TensorBoard images.
 
@@ -31,7 +36,7 @@ import numpy as np
 import yaml
 
 from cdr.classes import CLASS_NAMES
-from cdr.experiment.plots import BASELINE, PRIOR, Series, bar_plot
+from cdr.experiment.plots import BASELINE, PRIOR, CurvePoint, Series, bar_plot, curve_plot
 from cdr.io import atomic_path, atomic_write_json, atomic_write_text
 from cdr.metrics import BINS, bin_name
 
@@ -39,6 +44,8 @@ log = logging.getLogger(__name__)
 
 #: overrides that distinguish repeats, not settings
 REPEAT_KEYS = ("seed",)
+#: the override a learning curve sweeps
+TRAIN_OBJECTS_KEY = "sampling.train_objects"
 BIN_NAMES = [bin_name(lo, hi) for lo, hi in BINS]
 #: table names of the priors' rows (metrics.json keys prior, prior_kitti)
 PRIOR_ROWS = {"prior": f"{PRIOR} (training heights)", "prior_kitti": f"{PRIOR} (KITTI heights)"}
@@ -49,6 +56,8 @@ class Job:
     folder: Path
     overrides: dict[str, str]
     metrics: dict | None = None
+    #: metrics.json's "run" (seed, balancing counts, timings)
+    run: dict | None = None
     error: str | None = None
     #: its metrics.json says "trained": false (no training step): left out of the figures
     untrained: bool = False
@@ -72,6 +81,10 @@ class SweepSummary:
     baseline: Series | None = None
     prior: Series | None = None
     figures: list[Path] = field(default_factory=list)
+    #: {series: {"weighted"|"unweighted": (mean, std) of series − first, lower, seeds}}
+    paired: dict[str, dict] = field(default_factory=dict)
+    #: the learning curve's points (a sweep over sampling.train_objects)
+    curve: list[CurvePoint] = field(default_factory=list)
 
     @property
     def failed(self) -> list[Job]:
@@ -86,7 +99,8 @@ def read_jobs(sweep_dir: Path) -> list[Job]:
         job = Job(folder, dict(o.split("=", 1) for o in overrides if "=" in o))
         if (folder / "metrics.json").is_file():
             result = json.loads((folder / "metrics.json").read_text())
-            if result.get("run", {}).get("trained", True):
+            job.run = result.get("run") or {}
+            if job.run.get("trained", True):
                 job.metrics = result["metrics"]
             else:
                 job.untrained = True
@@ -133,11 +147,14 @@ def collect(sweep_dir: str | Path) -> SweepSummary:
     keys = swept_keys(jobs)
     summary = SweepSummary(sweep_dir, jobs, keys)
     groups: dict[str, list[dict]] = {}
+    finished_jobs: dict[str, list[Job]] = {}
     for job in jobs:
-        name = ", ".join(f"{k}={job.overrides.get(k, '-')}" for k in keys) or "runs"
+        name = series_name(job, keys)
         groups.setdefault(name, [])
+        finished_jobs.setdefault(name, [])
         if job.metrics:
             groups[name].append(job.metrics)
+            finished_jobs[name].append(job)
     finished = [job.metrics for job in jobs if job.metrics]
     if finished:
         first = finished[0]  # the test set and the baseline are the same for every job
@@ -165,12 +182,83 @@ def collect(sweep_dir: str | Path) -> SweepSummary:
         summary.classwise, summary.distancewise = plotted["class"][3], plotted["bin"][3]
         summary.series, summary.baseline = plotted["class"][0], plotted["class"][1]
         summary.prior = plotted["class"][4].get("prior")
+        summary.paired = paired_comparison(finished_jobs)
+        if keys == [TRAIN_OBJECTS_KEY]:
+            _learning_curve(summary, finished_jobs, summary.baseline)
         _write_table(summary, first, plotted)
     atomic_write_json(sweep_dir / "sweep_summary.json", {
         "swept": keys, "figures": [str(p) for p in summary.figures],
         "jobs": [{"folder": str(j.folder), "overrides": j.overrides, "status": j.status,
                   "error": j.error} for j in jobs]})
     return summary
+
+
+def series_name(job: Job, keys: list[str]) -> str:
+    return ", ".join(f"{k}={job.overrides.get(k, '-')}" for k in keys) or "runs"
+
+
+def paired_comparison(jobs_by_series: dict[str, list[Job]]) -> dict[str, dict]:
+    """Each series against the first, seed by seed: the mean and sample std of the
+    differences (series − first) of the weighted and the unweighted MAE, the seeds on which
+    the series is lower, and the seeds both series have."""
+    names = [n for n, js in jobs_by_series.items() if js]
+    if len(names) < 2:
+        return {}
+
+    def by_seed(name):
+        return {j.overrides.get("seed", j.run.get("seed") if j.run else None): j.metrics
+                for j in jobs_by_series[name]}
+
+    reference = by_seed(names[0])
+    out = {}
+    for name in names[1:]:
+        other = by_seed(name)
+        seeds = [s for s in reference if s in other]
+        if not seeds:
+            continue
+        entry = {"against": names[0], "seeds": len(seeds)}
+        for kind in ("weighted", "unweighted"):
+            diffs = [other[s][f"mae_{kind}"] - reference[s][f"mae_{kind}"] for s in seeds]
+            entry[kind] = _mean_spread(diffs)
+            entry[f"{kind}_lower"] = int(sum(d < 0 for d in diffs))
+        out[name] = entry
+    return out
+
+
+def _learning_curve(summary: SweepSummary, jobs_by_series: dict[str, list[Job]],
+                    baseline: Series | None) -> None:
+    """learning_curve.png and .md: one point per train_objects value, at the mean number of
+    training objects its runs had (a value of null: all of the train split)."""
+    points, largest = [], []
+    for js in jobs_by_series.values():
+        if not js:
+            continue
+        objects = [j.run["balancing"]["train_objects"] for j in js]
+        points.append(CurvePoint(float(np.mean(objects)),
+                                 _mean_spread([j.metrics["mae_weighted"] for j in js]),
+                                 _mean_spread([j.metrics["mae_unweighted"] for j in js]),
+                                 len(js)))
+        if not largest or np.mean(objects) > largest[0]:
+            largest = [float(np.mean(objects)), js]
+    # the prior's heights are fitted on each run's training objects: the flat line is the
+    # prior of the largest training set
+    prior_runs = [j.metrics["prior"] for j in largest[1] if j.metrics.get("prior", {}).get("n")]
+    prior = _series(f"{PRIOR} (training heights)", prior_runs, "class") if prior_runs else None
+    fig, _ = curve_plot(points, "MAE against training objects", baseline, prior)
+    with atomic_path(summary.folder / "learning_curve.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    _tensorboard_figure(summary.folder, "sweep/learning_curve", fig)
+    summary.figures.append(summary.folder / "learning_curve.png")
+    summary.curve = sorted(points, key=lambda p: p.objects)
+    md = ["MAE in metres against the training objects: mean ± sample std (ddof = 1) over the "
+          "runs (seeds) of each size.", "",
+          "| training objects | runs | mae_weighted | mae_unweighted |", "|---|---|---|---|"]
+    md += [f"| {p.objects:.0f} | {p.n_runs} | {p.weighted[0]:.3f} ± {p.weighted[1]:.3f} | "
+           f"{p.unweighted[0]:.3f} ± {p.unweighted[1]:.3f} |" for p in summary.curve]
+    for ref in (baseline, prior):
+        if ref is not None:
+            md.append(f"| {ref.name} | | {ref.weighted[0]:.3f} | {ref.unweighted[0]:.3f} |")
+    atomic_write_text(summary.folder / "learning_curve.md", "\n".join(md) + "\n")
 
 
 def _tensorboard_figure(sweep_dir: Path, tag: str, fig) -> None:
@@ -216,6 +304,15 @@ def _write_table(summary: SweepSummary, first: dict, plotted: dict) -> None:
     md = ["MAE in metres: mean ± sample standard deviation (ddof = 1) over the runs of each "
           "series (seeds).", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     md += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    if summary.paired:
+        md += ["", "Paired across seeds: series − the first series, seed by seed (mean ± "
+               "sample std of the differences; lower: seeds on which the series' MAE is "
+               "lower).", "", "| series | against | seeds | Δ weighted | lower | Δ unweighted "
+               "| lower |", "|---|---|---|---|---|---|---|"]
+        md += [f"| {name} | {p['against']} | {p['seeds']} | {p['weighted'][0]:+.3f} ± "
+               f"{p['weighted'][1]:.3f} | {p['weighted_lower']} | {p['unweighted'][0]:+.3f} ± "
+               f"{p['unweighted'][1]:.3f} | {p['unweighted_lower']} |"
+               for name, p in summary.paired.items()]
     if summary.failed:
         md += ["", f"{len(summary.failed)} job(s) did not finish:"]
         md += [f"- {j.folder.name} ({', '.join(f'{k}={v}' for k, v in j.overrides.items())}): "

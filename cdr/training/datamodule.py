@@ -243,7 +243,8 @@ class CDRDataModule(L.LightningDataModule):
             majority_size=self.sampling.majority_size,
             oversample_factor=self.sampling.oversample_factor,
             valid_fraction=self.sampling.valid_fraction, seed=self.seed,
-            split_seed=self.split_seed, near_miss=scorer)
+            split_seed=self.split_seed, near_miss=scorer,
+            train_objects=self.sampling.train_objects)
         self.train_rows = self.pool_index[self.balanced.train]
         self.valid_rows = self.pool_index[self.balanced.valid]
         self.class_weights = effective_number_weights(self.balanced.weight_counts, self.beta)
@@ -335,6 +336,7 @@ class CDRDataModule(L.LightningDataModule):
     def describe(self) -> dict:
         counts = self.balanced.report["counts"]
         return {"train": counts["train"], "valid": counts["valid"],
+                "train_objects": int((~self.balanced.train_is_copy).sum()),
                 "test": np.bincount(self.meta["cls"][self.test_rows].numpy(),
                                     minlength=len(CLASS_NAMES)).tolist(),
                 "class_weights": self.class_weights.tolist(), "test_set": self.test_set}

@@ -9,3 +9,7 @@ kn: 10
 valid_fraction: 0.2
 # near-miss scoring device: auto (cuda when there is one), cpu, cuda
 device: auto
+# learning curves (experiment=learning_curve, needs protocol=clean): train on this many of the
+# train split's objects, whole frames drawn by datamodule.split_seed (smaller sets lie inside
+# larger ones; the valid split stays whole); null: all of them
+train_objects: null

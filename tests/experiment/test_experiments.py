@@ -131,7 +131,8 @@ SWEPT = {"demo": [{}], "demo_convnext": [{}], "fig3a": [{"sampling": v} for v in
          "fig3c": [{"cfactor": v} for v in ("0.3", "0.5")],
          "fig4a": [{"decoder": v} for v in ("base", "dummy")],
          "fig4b": [{"beta": v} for v in ("0", "0.9", "0.99", "0.999")],
-         "sim2real": [{}]}
+         "sim2real": [{}],
+         "learning_curve": [{"sampling.train_objects": v} for v in ("40", "null")]}
 
 
 @pytest.mark.parametrize("experiment", sorted(SWEPT))
@@ -225,3 +226,16 @@ def test_eval_names_the_ckpt_key_for_a_missing_checkpoint(tmp_path):
     (tmp_path / "run" / "checkpoints").mkdir()
     (tmp_path / "run" / "checkpoints" / "last.ckpt").write_bytes(b"")
     assert checkpoint_path(tmp_path / "run") == tmp_path / "run" / "checkpoints" / "last.ckpt"
+
+
+def test_caches_only_builds_the_feature_store_and_trains_nothing(tmp_path, test_cache):
+    demo = ["experiment=demo", "data=synthetic_tiny", "backbone.pretrained=false",
+            "sampling.majority_size=20", "trainer.max_epochs=1", "logger=none", "threads=1",
+            "trainer.enable_progress_bar=false", f"paths.log_dir={tmp_path / 'logs'}"]
+    cfg = compose("train", [*demo, "caches_only=true"], tmp_path / "warm", test_cache)
+    assert run(cfg) != run(cfg)  # NaN: no metric, nothing trained
+    assert not (tmp_path / "warm" / "run").exists()
+    run(compose("train", demo, tmp_path / "job", test_cache))
+    timings = json.loads((tmp_path / "job" / "run" / "metrics.json").read_text())["run"][
+        "timings"]
+    assert timings["feature_store"]["built"] is False  # the job found the warmed store
