@@ -7,8 +7,9 @@
 # under protocol=clean (the Makefile's PROTOCOL=authors overrides it for Figure 3b's second
 # run), the paper's majority size 7000 (sampling/rnd.yaml), and the CDR head on frozen
 # ImageNet EfficientNet-Lite0 features through the fast path: features computed once per
-# crop factor and reused by every job. Backbone and head settings are the demo's
-# (experiment=demo, chosen there on validation MAE), not tuned for any figure.
+# crop factor and reused by every job. Training is the paper's (docs/method.md §16: batch
+# 512, lr 5e-4, at most 300 epochs, patience 10): at this scale the demo's CPU settings are
+# not needed, and nothing is tuned for any figure.
 defaults:
   - override /data: synthetic
   - override /protocol: clean
@@ -19,13 +20,5 @@ fast_path: true
 backbone:
   input_size: 116
   taps: [stage5, stage6, head]
+  # deterministic frozen features, one store for every repeat (as the demo)
   train_mode: eval
-datamodule:
-  batch_size: 128
-model:
-  lr: 3.0e-4
-trainer:
-  max_epochs: 80
-callbacks:
-  early_stopping:
-    patience: 20
