@@ -115,7 +115,7 @@ reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (
 	stage() { name=$$1; shift; start=$$(date +%s); echo "== $$name: $$*"; "$$@" || exit 1; \
 	  printf '%s\t%s\n' $$name $$(( $$(date +%s) - start )) >> $$stages; }; \
 	stage generate $(PY) -m cdr.synthetic synthetic && \
-	stage prepare $(PY) prepare.py data=synthetic && \
+	stage prepare $(PY) prepare.py data=synthetic protocol=clean && \
 	stage features $(PY) train.py reproduce=synthetic caches_only=true && \
 	stage features-cfactor0.5 $(PY) train.py reproduce=synthetic cfactor=0.5 caches_only=true && \
 	stage features-authors $(PY) train.py reproduce=synthetic protocol=authors caches_only=true && \
