@@ -99,11 +99,13 @@ learning-curve: $(STAMP) ## MAE against training objects, 3 seeds per size (DATA
 $(FIGURES):
 	$(PY) train.py experiment=$@ protocol=$(PROTOCOL) $(if $(KITTI),$(KITTI_ARGS)) \
 	  $(if $(DATA),$(SYNTHETIC_ARGS)) $(ARGS)
-# (clean protocol only: the authors' split resamples before it splits)
+# clean protocol only (experiment=learning_curve sets it): the authors' split resamples
+# before it splits
+learning-curve: override PROTOCOL = clean
 learning-curve:
 	$(PY) train.py experiment=learning_curve $(if $(KITTI),$(KITTI_ARGS)) \
 	  sampling.train_objects=$(subst $(space),$(comma),$(strip $(CURVE_SIZES))) \
-	  $(if $(DATA),$(SYNTHETIC_ARGS:-$(PROTOCOL)=-clean)) $(ARGS)
+	  $(if $(DATA),$(SYNTHETIC_ARGS)) $(ARGS)
 
 reproduce: $(FIGURES) ## all five figures (KITTI= SPLITS= DETECTIONS= DISPARITIES= PROTOCOL=)
 

@@ -146,15 +146,12 @@ def collect(sweep_dir: str | Path) -> SweepSummary:
     jobs = read_jobs(sweep_dir)
     keys = swept_keys(jobs)
     summary = SweepSummary(sweep_dir, jobs, keys)
-    groups: dict[str, list[dict]] = {}
     finished_jobs: dict[str, list[Job]] = {}
     for job in jobs:
-        name = series_name(job, keys)
-        groups.setdefault(name, [])
-        finished_jobs.setdefault(name, [])
+        finished_jobs.setdefault(series_name(job, keys), [])
         if job.metrics:
-            groups[name].append(job.metrics)
-            finished_jobs[name].append(job)
+            finished_jobs[series_name(job, keys)].append(job)
+    groups = {name: [job.metrics for job in js] for name, js in finished_jobs.items()}
     finished = [job.metrics for job in jobs if job.metrics]
     if finished:
         first = finished[0]  # the test set and the baseline are the same for every job
@@ -206,7 +203,7 @@ def paired_comparison(jobs_by_series: dict[str, list[Job]]) -> dict[str, dict]:
         return {}
 
     def by_seed(name):
-        return {j.overrides.get("seed", j.run.get("seed") if j.run else None): j.metrics
+        return {j.overrides.get("seed", j.run.get("seed")): j.metrics
                 for j in jobs_by_series[name]}
 
     reference = by_seed(names[0])
@@ -229,20 +226,16 @@ def _learning_curve(summary: SweepSummary, jobs_by_series: dict[str, list[Job]],
                     baseline: Series | None) -> None:
     """learning_curve.png and .md: one point per train_objects value, at the mean number of
     training objects its runs had (a value of null: all of the train split)."""
-    points, largest = [], []
-    for js in jobs_by_series.values():
-        if not js:
-            continue
-        objects = [j.run["balancing"]["train_objects"] for j in js]
-        points.append(CurvePoint(float(np.mean(objects)),
-                                 _mean_spread([j.metrics["mae_weighted"] for j in js]),
-                                 _mean_spread([j.metrics["mae_unweighted"] for j in js]),
-                                 len(js)))
-        if not largest or np.mean(objects) > largest[0]:
-            largest = [float(np.mean(objects)), js]
+    sizes = {name: float(np.mean([j.run["balancing"]["train_objects"] for j in js]))
+             for name, js in jobs_by_series.items() if js}
+    points = [CurvePoint(sizes[name],
+                         _mean_spread([j.metrics["mae_weighted"] for j in jobs_by_series[name]]),
+                         _mean_spread([j.metrics["mae_unweighted"] for j in jobs_by_series[name]]),
+                         len(jobs_by_series[name])) for name in sizes]
     # the prior's heights are fitted on each run's training objects: the flat line is the
     # prior of the largest training set
-    prior_runs = [j.metrics["prior"] for j in largest[1] if j.metrics.get("prior", {}).get("n")]
+    largest = jobs_by_series[max(sizes, key=sizes.get)]
+    prior_runs = [j.metrics["prior"] for j in largest if j.metrics.get("prior", {}).get("n")]
     prior = _series(f"{PRIOR} (training heights)", prior_runs, "class") if prior_runs else None
     fig, _ = curve_plot(points, "MAE against training objects", baseline, prior)
     with atomic_path(summary.folder / "learning_curve.png") as tmp:
