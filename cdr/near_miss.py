@@ -13,7 +13,7 @@ import torch
 
 from cdr.errors import check_choice
 from cdr.io import atomic_save_npy, cache_lock, stable_hash
-from cdr.ssim import KINDS, iter_pairwise_scores
+from cdr.ssim import KINDS, pairwise_scores
 
 log = logging.getLogger(__name__)
 
@@ -25,10 +25,10 @@ NEAR_MISS_FLAVOURS = {"clean": "wang", "authors": "md2"}
 #: neighbours per car in near-miss (the authors' KN); fewer when there are fewer minority crops
 NEAR_MISS_KN = 10
 #: bumped when the near-miss scores change, so cached scores made by older code are not reused
-NEAR_MISS_CODE_VERSION = 1
-#: (cars, minority crops) per step: small blocks stay in the CPU cache (the step is
-#: memory-bound there); the GPU wants large ones
-DEFAULT_CHUNKS = {"cpu": (2, 64), "cuda": (16, 1024)}
+NEAR_MISS_CODE_VERSION = 2
+#: (cars, minority crops, window positions) per step: blocks of 256 × 2048 pairs stay in the
+#: CPU cache (the formula's steps are memory-bound there); the GPU wants large ones
+DEFAULT_CHUNKS = {"cpu": (256, 2048, 1), "cuda": (2048, 4096, 8)}
 
 
 def variant_column(variant: str) -> int:
@@ -53,18 +53,16 @@ def near_miss_table(car_crops, minority_crops, flavour: str, *, kn: int = NEAR_M
     if kn < 1:
         raise ValueError(f"near-miss KN must be >= 1; got {kn}")
     device = torch.device(device)
-    default_cars, default_minority = DEFAULT_CHUNKS.get(device.type, DEFAULT_CHUNKS["cpu"])
+    default_cars, default_minority, positions = DEFAULT_CHUNKS.get(device.type,
+                                                                   DEFAULT_CHUNKS["cpu"])
     kn = min(kn, len(minority_crops))
-    table = np.empty((len(car_crops), 2), dtype=np.float32)
-    blocks = iter_pairwise_scores(car_crops, minority_crops, kind.name,
-                                  a_chunk=car_chunk or default_cars,
-                                  b_chunk=minority_chunk or default_minority, device=device,
-                                  progress=progress)
-    for start, block in blocks:
-        nearest = block.topk(kn, dim=1, largest=kind.similarity).values.mean(dim=1)
-        farthest = block.topk(kn, dim=1, largest=not kind.similarity).values.mean(dim=1)
-        table[start:start + len(block)] = torch.stack([nearest, farthest], 1).cpu().numpy()
-    return table
+    scores = pairwise_scores(car_crops, minority_crops, kind.name,
+                             a_chunk=car_chunk or default_cars,
+                             b_chunk=minority_chunk or default_minority,
+                             position_chunk=positions, device=device, progress=progress)
+    nearest = scores.topk(kn, dim=1, largest=kind.similarity).values.mean(dim=1)
+    farthest = scores.topk(kn, dim=1, largest=not kind.similarity).values.mean(dim=1)
+    return torch.stack([nearest, farthest], 1).cpu().numpy()
 
 
 def near_miss_scores(car_crops, minority_crops, variant: str, flavour: str, *,

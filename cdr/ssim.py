@@ -1,4 +1,4 @@
-"""Structural similarity of crop pairs, the two kinds near-miss downsampling uses (docs/method.md §9–§11, near-miss):
+"""Structural similarity of crop pairs, the two kinds near-miss downsampling uses (docs/method.md §10):
 
 - `ssim_wang`: the standard SSIM of Wang et al. 2004 [clean] — 11×11 Gaussian window
   (σ 1.5), population covariance, data range 1, the map averaged over the positions where the
@@ -9,19 +9,21 @@
   reflection pad of 1, the map turned into the dissimilarity clamp((1 − SSIM)/2, 0, 1) and
   averaged over channels and pixels, as the authors' NM1/NM2_downsampling reduce it.
 
-Both windows are linear and separable, so every local mean is `R.T @ z @ C` with a fixed
-(side, output side) matrix per image axis (the reflection pad is folded into the matrix).
-On a CPU this dense product is several times faster than a depthwise convolution, and the
-same code runs on the GPU. Images are float (…, C, H, W) in [0, 1]; anything that
-broadcasts works, which is how `iter_pairwise_scores` scores every car against every
-minority crop without repeating the per-image statistics."""
+Both work on the *patches* of one output row at a time: every window position (channel,
+row, column) is a vector of k² pixels, its local mean a dot product with the window's
+weights. For every car against every minority crop (`pairwise_scores`), the covariance at one
+position is then one matrix product over all pairs, (cars, k²+1) @ (k²+1, minority), with
+−μa and μb appended so that the product is E[ab] − μa·μb itself, and the two denominators and
+the luminance term are products of rank 4 and rank 2. What is left per pair and position is
+a multiply, a divide and a sum, all on blocks that stay in the CPU cache. This is ≈ 8× faster
+than filtering every pair's product image on a CPU (`python -m cdr.bench.near_miss`), and the
+same code runs on the GPU with larger blocks. Images are float (…, C, H, W) in [0, 1] or
+uint8 (divided by 255)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import NamedTuple
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -36,91 +38,109 @@ GAUSSIAN_SIGMA = 1.5
 GAUSSIAN_TAPS = 2 * int(3.5 * GAUSSIAN_SIGMA + 0.5) + 1
 
 
-@lru_cache(maxsize=32)
-def _gaussian_matrix(side: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """(side, side − 10): column j averages rows j … j+10 with the normalised Gaussian, i.e. the
-    window's valid positions only (SSIM is averaged where the window lies inside the image)."""
-    if side < GAUSSIAN_TAPS:
-        raise ValueError(f"Wang SSIM needs images of at least {GAUSSIAN_TAPS} px, got {side}")
+def _gaussian_taps() -> np.ndarray:
     offsets = np.arange(GAUSSIAN_TAPS) - GAUSSIAN_TAPS // 2
     taps = np.exp(-0.5 * (offsets / GAUSSIAN_SIGMA) ** 2)
-    taps /= taps.sum()
-    out = side - GAUSSIAN_TAPS + 1
-    matrix = np.zeros((side, out))
-    for j in range(out):
-        matrix[j:j + GAUSSIAN_TAPS, j] = taps
-    return torch.as_tensor(matrix, dtype=dtype, device=device)
-
-
-@lru_cache(maxsize=32)
-def _box3_reflect_matrix(side: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """(side, side): column j is the 3-tap mean around j after a reflection pad of 1 (index −1
-    reads 1, index side reads side − 2), i.e. Monodepth2's ReflectionPad2d(1) + AvgPool2d(3, 1)."""
-    if side < 2:
-        raise ValueError(f"Monodepth2 SSIM needs images of at least 2 px, got {side}")
-    matrix = np.zeros((side, side))
-    for j in range(side):
-        for i in (j - 1, j, j + 1):
-            source = -i if i < 0 else (2 * (side - 1) - i if i >= side else i)
-            matrix[source, j] += 1.0 / 3.0
-    return torch.as_tensor(matrix, dtype=dtype, device=device)
-
-
-class _LocalStats(NamedTuple):
-    """Per-image local statistics under a window: mean and population variance maps."""
-    mean: torch.Tensor
-    var: torch.Tensor
+    return taps / taps.sum()
 
 
 @dataclass(frozen=True)
 class SSIMKind:
-    """One way of scoring a pair: its window and how the SSIM map becomes one number."""
+    """One way of scoring a pair: its window (separable taps, optional reflection pad of
+    half the window) and how the SSIM map becomes one number."""
     name: str
-    #: (side, device, dtype) -> the window's averaging matrix for one image axis
-    window: Callable[[int, torch.device, torch.dtype], torch.Tensor]
-    #: SSIM map (…, C, H', W') -> score (…)
-    reduce: Callable[[torch.Tensor], torch.Tensor]
-    #: True when a higher score means more alike (Wang SSIM); False for a dissimilarity
-    similarity: bool
+    #: the window's weights along one axis (they sum to 1); the 2-D window is their outer product
+    taps: tuple[float, ...]
+    #: True: reflection-pad the image by half the window, so every pixel is a position
+    #: (Monodepth2); False: only the positions where the window lies inside the image (Wang)
+    reflect_pad: bool
+    #: True: the score is the mean of clamp((1 − SSIM)/2, 0, 1) (Monodepth2's dissimilarity);
+    #: False: the mean of the SSIM map
+    dissimilarity: bool
 
-    def local_mean(self, z: torch.Tensor) -> torch.Tensor:
-        rows = self.window(z.shape[-2], z.device, z.dtype)
-        cols = self.window(z.shape[-1], z.device, z.dtype)
-        return rows.T @ (z @ cols)
+    @property
+    def similarity(self) -> bool:
+        """True when a higher score means more alike."""
+        return not self.dissimilarity
 
-    def stats(self, x: torch.Tensor) -> _LocalStats:
-        mean = self.local_mean(x)
-        return _LocalStats(mean, self.local_mean(x * x) - mean * mean)
+    @property
+    def size(self) -> int:
+        return len(self.taps)
 
-    def score_from_stats(self, sa: _LocalStats, sb: _LocalStats,
-                         cross_mean: torch.Tensor) -> torch.Tensor:
-        return self.reduce(_ssim_map(sa, sb, cross_mean))
+    @cached_property
+    def window(self) -> np.ndarray:
+        """The 2-D window flattened in patch order (row-major over the k × k taps)."""
+        return np.outer(self.taps, self.taps).ravel()
+
+    def source_index(self, side: int, what: str) -> np.ndarray:
+        """For each pixel of the (padded) axis, the image pixel it reads."""
+        half = self.size // 2
+        need = 2 if self.reflect_pad else self.size
+        if side < need:
+            raise ValueError(f"{self.name} SSIM needs images of at least {need} px, got {what} "
+                             f"{side}")
+        index = np.arange(-half, side + half) if self.reflect_pad else np.arange(side)
+        # reflection without repeating the edge pixel (torch's "reflect" padding)
+        index = np.abs(index)
+        return np.where(index >= side, 2 * (side - 1) - index, index)
+
+    def out_side(self, side: int) -> int:
+        return side if self.reflect_pad else side - self.size + 1
+
+    def row_patches(self, x: torch.Tensor | np.ndarray, row: int, cols: np.ndarray,
+                    rows: np.ndarray, device: torch.device) -> torch.Tensor:
+        """Patches of output row `row` of images x (N, C, H, W): float32 (C·W', N, k²) in
+        [0, 1], W' the output columns, patches in the window's order."""
+        k = self.size
+        if isinstance(x, torch.Tensor):
+            rows, cols = torch.as_tensor(rows, device=x.device), torch.as_tensor(cols, device=x.device)
+        strip = x[:, :, rows[row:row + k]][..., cols]  # (N, C, k, W + pad); copies numpy input
+        strip = torch.as_tensor(strip).to(device)
+        strip = strip.float() / 255 if strip.dtype == torch.uint8 else strip.float()
+        patches = strip.unfold(3, k, 1)  # (N, C, k, W', k)
+        n, c, _, w_out, _ = patches.shape
+        return patches.permute(1, 3, 0, 2, 4).reshape(c * w_out, n, k * k)
+
+    def patch_stats(self, patches: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Local mean and population variance (E[x²] − μ²) at each position: (P, N) each."""
+        w = torch.as_tensor(self.window, dtype=patches.dtype, device=patches.device)
+        mean = patches @ w
+        return mean, patches.square() @ w - mean.square()
+
+    def finish(self, ssim_sum: torch.Tensor, positions: int) -> torch.Tensor:
+        """The score from the sum of the SSIM map over `positions` positions. Monodepth2's
+        mean of clamp((1 − s)/2, 0, 1) is (1 − mean of clamp(s, −1, 1))/2, so the sum
+        already holds clamped values (see `_accumulate`)."""
+        mean = ssim_sum / positions
+        return (1 - mean) / 2 if self.dissimilarity else mean
+
+    def _accumulate(self, ssim_map: torch.Tensor) -> torch.Tensor:
+        return ssim_map.clamp_(-1, 1) if self.dissimilarity else ssim_map
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return self.score_from_stats(self.stats(a), self.stats(b), self.local_mean(a * b))
+        """The score of each pair (a[i], b[i]): a, b float (N, C, H, W) in [0, 1] -> (N,)."""
+        if a.shape != b.shape:
+            raise ValueError(f"{self.name} SSIM of pairs needs equal shapes, got "
+                             f"{tuple(a.shape)} and {tuple(b.shape)}")
+        rows = self.source_index(a.shape[-2], "height")
+        cols = self.source_index(a.shape[-1], "width")
+        w = torch.as_tensor(self.window, dtype=torch.float32, device=a.device)
+        total = torch.zeros(len(a), device=a.device)
+        out_rows = self.out_side(a.shape[-2])
+        for row in range(out_rows):
+            pa = self.row_patches(a, row, cols, rows, a.device)
+            pb = self.row_patches(b, row, cols, rows, b.device)
+            (ma, va), (mb, vb) = self.patch_stats(pa), self.patch_stats(pb)
+            cov = (pa * pb) @ w - ma * mb
+            ssim_map = ((2 * ma * mb + C1) * (2 * cov + C2)
+                        / ((ma.square() + mb.square() + C1) * (va + vb + C2)))
+            total += self._accumulate(ssim_map).sum(0)
+        positions = out_rows * self.out_side(a.shape[-1]) * a.shape[-3]
+        return self.finish(total, positions)
 
 
-def _ssim_map(sa: _LocalStats, sb: _LocalStats, cross_mean: torch.Tensor) -> torch.Tensor:
-    """(2 μa μb + C1)(2 σab + C2) / ((μa² + μb² + C1)(σa² + σb² + C2)), with σab = E[ab] − μa μb.
-    In-place steps work on fresh temporaries only (the near-miss loop is memory-bound)."""
-    mean_ab = sa.mean * sb.mean
-    numerator = (cross_mean - mean_ab).mul_(2).add_(C2)
-    numerator.mul_(mean_ab.mul_(2).add_(C1))
-    denominator = (sa.mean.square() + sb.mean.square()).add_(C1)
-    denominator.mul_((sa.var + sb.var).add_(C2))
-    return numerator.div_(denominator)
-
-
-def _mean_map(ssim_map: torch.Tensor) -> torch.Tensor:
-    return ssim_map.mean(dim=(-3, -2, -1))
-
-
-def _md2_dissimilarity_mean(ssim_map: torch.Tensor) -> torch.Tensor:
-    return ssim_map.neg_().add_(1).mul_(0.5).clamp_(0, 1).mean(dim=(-3, -2, -1))
-
-
-WANG = SSIMKind("wang", _gaussian_matrix, _mean_map, similarity=True)
-MD2 = SSIMKind("md2", _box3_reflect_matrix, _md2_dissimilarity_mean, similarity=False)
+WANG = SSIMKind("wang", tuple(_gaussian_taps()), reflect_pad=False, dissimilarity=False)
+MD2 = SSIMKind("md2", (1 / 3, 1 / 3, 1 / 3), reflect_pad=True, dissimilarity=True)
 KINDS: dict[str, SSIMKind] = {kind.name: kind for kind in (WANG, MD2)}
 
 
@@ -135,56 +155,83 @@ def md2_dissimilarity(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return MD2(a, b)
 
 
-def as_unit_float(x: torch.Tensor | np.ndarray, device: torch.device | str) -> torch.Tensor:
-    """Crops as float32 in [0, 1] on `device`: uint8 (the crop cache) is divided by 255,
-    float is taken as it is."""
-    # NumPy input is copied (it may be a read-only memory map of the crop cache)
-    x = (torch.tensor(x) if isinstance(x, np.ndarray) else x).to(device)
-    return x.float() / 255 if x.dtype == torch.uint8 else x.float()
+class _PairTerms:
+    """The pair-independent parts of one output row for one side (cars or minority crops):
+    the weighted patches with the local mean appended (so that a product of the two sides is
+    the covariance), and the factors whose products are the SSIM formula's other terms."""
+
+    def __init__(self, kind: SSIMKind, patches: torch.Tensor, side: str):
+        mean, var = kind.patch_stats(patches)
+        root = torch.as_tensor(np.sqrt(kind.window), dtype=patches.dtype, device=patches.device)
+        sign = -1.0 if side == "a" else 1.0
+        # Σ_k w_k a_k b_k − μa μb = [√w ⊙ a, −μa] · [√w ⊙ b, μb]
+        self.patches = torch.cat([patches * root, (sign * mean)[..., None]], dim=-1)
+        one = torch.ones_like(mean)
+        mean_sq = mean.square()
+        if side == "a":
+            # 2 μa μb + C1 = [2 μa, 1] · [μb, C1]
+            self.luminance = torch.stack([2 * mean, one], dim=-1)
+            # (μa² + μb² + C1)(σa² + σb² + C2), expanded into four products
+            self.denominator = torch.stack([(mean_sq + C1) * (var + C2), mean_sq + C1,
+                                            var + C2, one], dim=-1)
+        else:
+            self.luminance = torch.stack([mean, one * C1], dim=-1)
+            self.denominator = torch.stack([one, var, mean_sq, mean_sq * var], dim=-1)
+
+    def rows(self, sl: slice, positions: slice) -> tuple[torch.Tensor, ...]:
+        return (self.patches[positions, sl], self.luminance[positions, sl],
+                self.denominator[positions, sl])
 
 
-@torch.no_grad()  # on a generator: grad mode is switched per step, never left off between
-def iter_pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray,
-                         kind: str, *, a_chunk: int, b_chunk: int,
-                         device: torch.device | str = "cpu", progress: bool = False,
-                         ) -> Iterator[tuple[int, torch.Tensor]]:
-    """Score every image of `a` (M, C, H, W) against every image of `b` (K, C, H, W), uint8 or
-    float: yields (start, block) with block (m, K) float32 on `device`, the scores of
-    a[start:start+m] against all of b, for consecutive chunks of `a_chunk` rows.
-
-    Memory is bounded by the chunk sizes: all of b and its statistics live on the device, and
-    one step holds a_chunk × b_chunk pair maps. The statistics of each image are computed
-    once; a pair costs only the window mean of the product a·b and the SSIM formula."""
-    if a_chunk < 1 or b_chunk < 1:
-        raise ValueError(f"chunk sizes must be >= 1, got a_chunk={a_chunk}, b_chunk={b_chunk}")
-    score = KINDS[kind]
-    b_all = as_unit_float(b, device)
-    b_stats = score.stats(b_all)
-    total = len(a)
-    with tqdm(total=total, desc=f"{kind} SSIM pairs", unit="img", disable=not progress,
-              leave=False) as bar:
-        for start in range(0, total, a_chunk):
-            a_part = as_unit_float(a[start:start + a_chunk], device)
-            a_stats = score.stats(a_part)
-            a_part = a_part[:, None]
-            a_stats = _LocalStats(a_stats.mean[:, None], a_stats.var[:, None])
-            block = torch.empty(len(a_part), len(b_all), device=device)
-            for b_start in range(0, len(b_all), b_chunk):
-                sl = slice(b_start, b_start + b_chunk)
-                b_stats_part = _LocalStats(b_stats.mean[None, sl], b_stats.var[None, sl])
-                cross = score.local_mean(a_part * b_all[None, sl])
-                block[:, sl] = score.score_from_stats(a_stats, b_stats_part, cross)
-            yield start, block
-            bar.update(len(a_part))
-
-
+@torch.no_grad()
 def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, kind: str, *,
-                    a_chunk: int = 2, b_chunk: int = 128,
-                    device: torch.device | str = "cpu") -> torch.Tensor:
-    """The whole (M, K) score matrix of `iter_pairwise_scores` (for small sets)."""
-    blocks = [block for _, block in iter_pairwise_scores(a, b, kind, a_chunk=a_chunk,
-                                                         b_chunk=b_chunk, device=device)]
-    if not blocks:
-        return torch.empty(0, len(b), device=device)
-    return torch.cat(blocks)
+                    a_chunk: int = 256, b_chunk: int = 2048, position_chunk: int = 1,
+                    device: torch.device | str = "cpu", progress: bool = False) -> torch.Tensor:
+    """Score every image of `a` (M, C, H, W) against every image of `b` (K, C, H, W), uint8 or
+    float: (M, K) float32 on `device`.
 
+    The work goes one output row of the window at a time: the patches of that row for all of
+    b and for `a_chunk` images of a, then, for `position_chunk` positions at a time, one
+    batched matrix product per term over blocks of `a_chunk` × `b_chunk` pairs (small blocks
+    stay in the CPU cache; the GPU wants large ones). Memory: the (M, K) sums, all of b's
+    patches for one row, and a few blocks."""
+    if min(a_chunk, b_chunk, position_chunk) < 1:
+        raise ValueError(f"chunk sizes must be >= 1, got a_chunk={a_chunk}, b_chunk={b_chunk}, "
+                         f"position_chunk={position_chunk}")
+    score = KINDS[kind]
+    device = torch.device(device)
+    if tuple(a.shape[1:]) != tuple(b.shape[1:]):
+        raise ValueError(f"{kind} SSIM needs crops of one shape, got {tuple(a.shape[1:])} and "
+                         f"{tuple(b.shape[1:])}")
+    height, width = a.shape[-2:]
+    rows = score.source_index(height, "height")
+    cols = score.source_index(width, "width")
+    out_rows = score.out_side(height)
+    # the sums, one contiguous (M, b_chunk) block per chunk of b, so a block of pairs is a
+    # contiguous slice of one of them
+    b_slices = [slice(s, s + b_chunk) for s in range(0, len(b), b_chunk)]
+    sums = [torch.zeros(len(a), len(range(len(b))[sl]), device=device) for sl in b_slices]
+    a_slices = [slice(s, s + a_chunk) for s in range(0, len(a), a_chunk)]
+    with tqdm(total=out_rows * len(a_slices), desc=f"{kind} SSIM pairs", unit="row·chunk",
+              disable=not progress, leave=False) as bar:
+        for row in range(out_rows):
+            b_terms = _PairTerms(score, score.row_patches(b, row, cols, rows, device), "b")
+            n_positions = b_terms.patches.shape[0]
+            for a_sl in a_slices:
+                a_terms = _PairTerms(score, score.row_patches(a[a_sl], row, cols, rows,
+                                                              device), "a")
+                for b_sl, block_sums in zip(b_slices, sums):
+                    target = block_sums[a_sl]
+                    for p0 in range(0, n_positions, position_chunk):
+                        p_sl = slice(p0, p0 + position_chunk)
+                        pa, la, da = a_terms.rows(slice(None), p_sl)
+                        pb, lb, db = b_terms.rows(b_sl, p_sl)
+                        ssim_map = torch.baddbmm(torch.tensor(C2, device=device), pa,
+                                                 pb.transpose(1, 2), alpha=2)  # 2σab + C2
+                        ssim_map.mul_(torch.bmm(la, lb.transpose(1, 2)))
+                        ssim_map.div_(torch.bmm(da, db.transpose(1, 2)))
+                        ssim_map = score._accumulate(ssim_map)
+                        target += ssim_map[0] if len(ssim_map) == 1 else ssim_map.sum(0)
+                bar.update(1)
+    positions = out_rows * score.out_side(width) * a.shape[-3]
+    return score.finish(torch.cat(sums, dim=1), positions)

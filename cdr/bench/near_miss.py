@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    default_cars, default_minority = DEFAULT_CHUNKS.get(device.type, DEFAULT_CHUNKS["cpu"])
+    default_cars, default_minority, _ = DEFAULT_CHUNKS.get(device.type, DEFAULT_CHUNKS["cpu"])
     car_chunk = args.car_chunk or default_cars
     minority_chunk = args.minority_chunk or default_minority
     measured = max(1, round(args.fraction * args.cars))
