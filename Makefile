@@ -111,7 +111,7 @@ reproduce: $(FIGURES) ## all five figures (KITTI= SPLITS= DETECTIONS= DISPARITIE
 
 # the paper's findings on the KITTI-sized synthetic data set, stage by stage, each stage's
 # wall time in $(REPRODUCE_DIR)/stages.tsv; a stage whose caches exist takes seconds
-reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (3b also under authors), the learning curve -> logs/reproduce_synthetic/
+reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (3b also under authors), the learning curve -> logs/reproduce_synthetic/, thumbnails -> docs/figures/
 	@mkdir -p $(REPRODUCE_DIR); stages=$(REPRODUCE_DIR)/stages.tsv; \
 	printf 'stage\tseconds\n' > $$stages; \
 	stage() { name=$$1; shift; start=$$(date +%s); echo "== $$name: $$*"; "$$@" || exit 1; \
@@ -124,6 +124,7 @@ reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (
 	for target in $(FIGURES) learning-curve; do \
 	  stage $$target $(MAKE) --no-print-directory $$target DATA=synthetic || exit 1; done && \
 	stage fig3b-authors $(MAKE) --no-print-directory fig3b DATA=synthetic PROTOCOL=authors && \
+	stage docs-figures $(PY) -m cdr.experiment.sweep thumbnails $(REPRODUCE_DIR) docs/figures && \
 	cat $$stages
 
 tensorboard: $(STAMP) ## TensorBoard over every run and sweep in logs/

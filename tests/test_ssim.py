@@ -47,18 +47,23 @@ def test_md2_matches_monodepth2_layer(golden):
     assert (got[1:] > 0.01).all()
 
 
+@pytest.mark.parametrize("position_chunk", [1, 7])
 @pytest.mark.parametrize("kind, single", [("wang", ssim_wang), ("md2", md2_dissimilarity)])
-def test_pairwise_equals_single_pairs(kind, single):
+def test_pairwise_equals_single_pairs(kind, single, position_chunk):
     g = torch.Generator().manual_seed(3)
     cars = torch.randint(0, 256, (5, 3, 20, 24), generator=g, dtype=torch.uint8)
     minority = torch.randint(0, 256, (7, 3, 20, 24), generator=g, dtype=torch.uint8)
-    # chunk sizes that do not divide the counts
-    got = pairwise_scores(cars, minority, kind, a_chunk=2, b_chunk=3)
+    # chunk sizes that do not divide the counts (nor the positions of a row: 3 × 14 or 3 × 24)
+    got = pairwise_scores(cars, minority, kind, a_chunk=2, b_chunk=3,
+                          position_chunk=position_chunk)
     assert got.shape == (5, 7)
     for i in range(5):
         expected = single(cars[i:i + 1].float().expand(7, -1, -1, -1) / 255,
                           minority.float() / 255)
         np.testing.assert_allclose(got[i].numpy(), expected.numpy(), atol=1e-6)
+    # uint8 NumPy input (the crop cache) gives the same scores as tensors
+    from_numpy = pairwise_scores(cars.numpy(), minority.numpy(), kind, a_chunk=4, b_chunk=8)
+    np.testing.assert_allclose(from_numpy.numpy(), got.numpy(), atol=1e-6)
 
 
 def test_wang_needs_an_11_pixel_window():

@@ -32,11 +32,13 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
 from cdr.classes import CLASS_NAMES
-from cdr.experiment.plots import BASELINE, PRIOR, CurvePoint, Series, bar_plot, curve_plot
+from cdr.experiment.plots import (BASELINE, PRIOR, CurvePoint, Series, bar_plot, curve_plot,
+                                  sweep_thumbnail)
 from cdr.io import atomic_path, atomic_write_json, atomic_write_text
 from cdr.metrics import BINS, bin_name
 
@@ -313,12 +315,42 @@ def _write_table(summary: SweepSummary, first: dict, plotted: dict) -> None:
     atomic_write_text(summary.folder / "sweep_results.md", "\n".join(md) + "\n")
 
 
+def write_thumbnails(root: Path, out: Path) -> int:
+    """`sweep_thumbnail` of every sweep folder under `root` -> `out`/<folder>.png (what the
+    README shows in docs/figures/)."""
+    if not root.is_dir():
+        print(f"{root}: no such folder of sweeps", file=sys.stderr)
+        return 1
+    written = 0
+    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+        image = sweep_thumbnail(folder)
+        if image is None:
+            continue
+        ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        if not ok:
+            raise RuntimeError(f"{folder}: could not encode its thumbnail as PNG")
+        with atomic_path(out / f"{folder.name}.png") as tmp:
+            tmp.write_bytes(png.tobytes())
+        print(f"{out / folder.name}.png ({image.shape[1]}x{image.shape[0]}, {len(png)} bytes)")
+        written += 1
+    if not written:
+        print(f"{root}: no sweep folder with figures", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cdr.experiment.sweep", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     c = sub.add_parser("collect", help="rebuild figures and table of a sweep folder")
     c.add_argument("folder", type=Path)
+    t = sub.add_parser("thumbnails", help="each sweep folder's figures side by side, scaled "
+                                          "down, as <out>/<sweep folder name>.png")
+    t.add_argument("root", type=Path, help="a folder of sweep folders")
+    t.add_argument("out", type=Path)
     args = ap.parse_args(argv)
+    if args.command == "thumbnails":
+        return write_thumbnails(args.root, args.out)
     summary = collect(args.folder)
     print(f"{len(summary.jobs)} jobs ({len(summary.failed)} not finished); figures: "
           + ", ".join(str(p) for p in summary.figures))

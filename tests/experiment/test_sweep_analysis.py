@@ -87,3 +87,35 @@ def test_bars_of_a_swept_setting_name_their_runs():
     fig, _ = bar_plot([one], [CAR], "t", "class", prior=prior)
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["loss=mse (n=5)", "pinhole prior"]
+
+
+def test_thumbnails_put_a_sweeps_figures_side_by_side_scaled_down(tmp_path):
+    import cv2
+    import numpy as np
+
+    from cdr.experiment.sweep import main
+
+    root, out = tmp_path / "sweeps", tmp_path / "figures"
+    bars = root / "fig3b-clean"
+    bars.mkdir(parents=True)
+    # classwise 1000 × 400 (white), distancewise 2000 × 300 (black): side by side 3000 × 400,
+    # the shorter padded white at the bottom, then scaled by 1500 / 3000 to 1500 × 200
+    cv2.imwrite(str(bars / "classwise.png"), np.full((400, 1000, 3), 255, np.uint8))
+    cv2.imwrite(str(bars / "distancewise.png"), np.zeros((300, 2000, 3), np.uint8))
+    curve = root / "learning-curve-clean"
+    curve.mkdir()
+    for name in ("classwise.png", "distancewise.png"):  # a curve sweep has the bars too
+        cv2.imwrite(str(curve / name), np.zeros((50, 50, 3), np.uint8))
+    cv2.imwrite(str(curve / "learning_curve.png"), np.full((100, 600, 3), 7, np.uint8))
+    (root / "no-figures").mkdir()
+    assert main(["thumbnails", str(root), str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["fig3b-clean.png",
+                                                    "learning-curve-clean.png"]
+    thumb = cv2.imread(str(out / "fig3b-clean.png"))
+    assert thumb.shape == (200, 1500, 3)
+    assert thumb[10, 100].tolist() == [255] * 3  # classwise
+    assert thumb[10, 1000].tolist() == [0] * 3  # distancewise
+    assert thumb[190, 1000].tolist() == [255] * 3  # its padding
+    curve_thumb = cv2.imread(str(out / "learning-curve-clean.png"))
+    assert curve_thumb.shape == (100, 600, 3) and (curve_thumb == 7).all()  # not enlarged
+    assert main(["thumbnails", str(tmp_path / "missing"), str(out)]) == 1
