@@ -37,8 +37,15 @@ import numpy as np
 import yaml
 
 from cdr.classes import CLASS_NAMES
-from cdr.experiment.plots import (BASELINE, PRIOR, CurvePoint, Series, bar_plot, curve_plot,
-                                  sweep_thumbnail)
+from cdr.experiment.plots import (
+    BASELINE,
+    PRIOR,
+    CurvePoint,
+    Series,
+    bar_plot,
+    curve_plot,
+    sweep_thumbnail,
+)
 from cdr.io import atomic_path, atomic_write_json, atomic_write_text
 from cdr.metrics import BINS, bin_name
 
