@@ -110,17 +110,20 @@ learning-curve:
 reproduce: $(FIGURES) ## all five figures (KITTI= SPLITS= DETECTIONS= DISPARITIES= PROTOCOL=)
 
 # the paper's findings on the KITTI-sized synthetic data set, stage by stage, each stage's
-# wall time in $(REPRODUCE_DIR)/stages.tsv; a stage whose caches exist takes seconds
+# wall time in $(REPRODUCE_DIR)/stages.tsv; a stage whose caches exist takes seconds.
+# prepare.py generates the data set when it is missing. ARGS go to every stage (e.g.
+# ARGS=paths.cache_dir=/big/disk: the caches are keyed by their absolute paths)
 reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (3b also under authors), the learning curve -> logs/reproduce_synthetic/, thumbnails -> docs/figures/
 	@mkdir -p $(REPRODUCE_DIR); stages=$(REPRODUCE_DIR)/stages.tsv; \
 	printf 'stage\tseconds\n' > $$stages; \
 	stage() { name=$$1; shift; start=$$(date +%s); echo "== $$name: $$*"; "$$@" || exit 1; \
 	  printf '%s\t%s\n' $$name $$(( $$(date +%s) - start )) >> $$stages; }; \
-	stage generate $(PY) -m cdr.synthetic synthetic && \
-	stage prepare $(PY) prepare.py data=synthetic protocol=clean && \
-	stage features $(PY) train.py reproduce=synthetic caches_only=true && \
-	stage features-cfactor0.5 $(PY) train.py reproduce=synthetic cfactor=0.5 caches_only=true && \
-	stage features-authors $(PY) train.py reproduce=synthetic protocol=authors caches_only=true && \
+	stage generate-prepare $(PY) prepare.py data=synthetic protocol=clean $(ARGS) && \
+	stage features $(PY) train.py reproduce=synthetic caches_only=true $(ARGS) && \
+	stage features-cfactor0.5 $(PY) train.py reproduce=synthetic cfactor=0.5 caches_only=true \
+	  $(ARGS) && \
+	stage features-authors $(PY) train.py reproduce=synthetic protocol=authors \
+	  caches_only=true $(ARGS) && \
 	for target in $(FIGURES) learning-curve; do \
 	  stage $$target $(MAKE) --no-print-directory $$target DATA=synthetic || exit 1; done && \
 	stage fig3b-authors $(MAKE) --no-print-directory fig3b DATA=synthetic PROTOCOL=authors && \
