@@ -15,9 +15,9 @@ weights. For every car against every minority crop (`pairwise_scores`), the cova
 position is then one matrix product over all pairs, (cars, k²+1) @ (k²+1, minority), with
 −μa and μb appended so that the product is E[ab] − μa·μb itself, and the two denominators and
 the luminance term are products of rank 4 and rank 2. What is left per pair and position is
-a multiply, a divide and a sum, all on blocks that stay in the CPU cache. This is ≈ 8× faster
-than filtering every pair's product image on a CPU (`python -m cdr.bench.near_miss`), and the
-same code runs on the GPU with larger blocks. Images are float (…, C, H, W) in [0, 1] or
+a multiply, a divide and a sum, all on blocks that stay in the CPU cache. On two cores this is
+1.8× (Wang) and 4× (Monodepth2) faster than filtering every pair's product image
+(`python -m cdr.bench.near_miss`), and the same code runs on the GPU with larger blocks. Images are float (…, C, H, W) in [0, 1] or
 uint8 (divided by 255)."""
 
 from __future__ import annotations
