@@ -110,11 +110,12 @@ class SSIMKind:
     def finish(self, ssim_sum: torch.Tensor, positions: int) -> torch.Tensor:
         """The score from the sum of the SSIM map over `positions` positions. Monodepth2's
         mean of clamp((1 − s)/2, 0, 1) is (1 − mean of clamp(s, −1, 1))/2, so the sum
-        already holds clamped values (see `_accumulate`)."""
+        already holds clamped values (see `summand`)."""
         mean = ssim_sum / positions
         return (1 - mean) / 2 if self.dissimilarity else mean
 
-    def _accumulate(self, ssim_map: torch.Tensor) -> torch.Tensor:
+    def summand(self, ssim_map: torch.Tensor) -> torch.Tensor:
+        """What each position adds to the sum `finish` takes (in place)."""
         return ssim_map.clamp_(-1, 1) if self.dissimilarity else ssim_map
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -134,7 +135,7 @@ class SSIMKind:
             cov = (pa * pb) @ w - ma * mb
             ssim_map = ((2 * ma * mb + C1) * (2 * cov + C2)
                         / ((ma.square() + mb.square() + C1) * (va + vb + C2)))
-            total += self._accumulate(ssim_map).sum(0)
+            total += self.summand(ssim_map).sum(0)
         positions = out_rows * self.out_side(a.shape[-1]) * a.shape[-3]
         return self.finish(total, positions)
 
@@ -210,8 +211,9 @@ def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, 
     # the sums, one contiguous (M, b_chunk) block per chunk of b, so a block of pairs is a
     # contiguous slice of one of them
     b_slices = [slice(s, s + b_chunk) for s in range(0, len(b), b_chunk)]
-    sums = [torch.zeros(len(a), len(range(len(b))[sl]), device=device) for sl in b_slices]
+    sums = [torch.zeros(len(a), len(b[sl]), device=device) for sl in b_slices]
     a_slices = [slice(s, s + a_chunk) for s in range(0, len(a), a_chunk)]
+    c2 = torch.tensor(C2, device=device)  # made once: on a GPU each would be a copy
     with tqdm(total=out_rows * len(a_slices), desc=f"{kind} SSIM pairs", unit="row·chunk",
               disable=not progress, leave=False) as bar:
         for row in range(out_rows):
@@ -226,11 +228,11 @@ def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, 
                         p_sl = slice(p0, p0 + position_chunk)
                         pa, la, da = a_terms.rows(slice(None), p_sl)
                         pb, lb, db = b_terms.rows(b_sl, p_sl)
-                        ssim_map = torch.baddbmm(torch.tensor(C2, device=device), pa,
-                                                 pb.transpose(1, 2), alpha=2)  # 2σab + C2
+                        # 2σab + C2
+                        ssim_map = torch.baddbmm(c2, pa, pb.transpose(1, 2), alpha=2)
                         ssim_map.mul_(torch.bmm(la, lb.transpose(1, 2)))
                         ssim_map.div_(torch.bmm(da, db.transpose(1, 2)))
-                        ssim_map = score._accumulate(ssim_map)
+                        ssim_map = score.summand(ssim_map)
                         target += ssim_map[0] if len(ssim_map) == 1 else ssim_map.sum(0)
                 bar.update(1)
     positions = out_rows * score.out_side(width) * a.shape[-3]

@@ -9,6 +9,7 @@ what a reader sees rather than on the PNG."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import matplotlib
@@ -133,7 +134,7 @@ def curve_plot(points: list[CurvePoint], title: str, baseline: Series | None = N
 SWEEP_FIGURES = (("learning_curve.png",), ("classwise.png", "distancewise.png"))
 
 
-def sweep_thumbnail(folder, width: int = 1500):
+def sweep_thumbnail(folder: Path, width: int = 1500) -> np.ndarray | None:
     """A sweep folder's figures side by side, scaled down to at most `width` px (for the
     README: docs/figures/): uint8 BGR image, or None when the folder has no figures."""
     for names in SWEEP_FIGURES:

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import json
 
+import cv2
+import numpy as np
 import pytest
 
 from cdr.experiment.plots import Series, bar_plot
-from cdr.experiment.sweep import BIN_NAMES, collect
+from cdr.experiment.sweep import BIN_NAMES, collect, main
 
 CAR, BIN = "car", BIN_NAMES[1]
 
@@ -90,11 +92,6 @@ def test_bars_of_a_swept_setting_name_their_runs():
 
 
 def test_thumbnails_put_a_sweeps_figures_side_by_side_scaled_down(tmp_path):
-    import cv2
-    import numpy as np
-
-    from cdr.experiment.sweep import main
-
     root, out = tmp_path / "sweeps", tmp_path / "figures"
     bars = root / "fig3b-clean"
     bars.mkdir(parents=True)
