@@ -26,9 +26,11 @@ NEAR_MISS_FLAVOURS = {"clean": "wang", "authors": "md2"}
 NEAR_MISS_KN = 10
 #: bumped when the near-miss scores change, so cached scores made by older code are not reused
 NEAR_MISS_CODE_VERSION = 2
-#: (cars, minority crops, window positions) per step: blocks of 256 × 2048 pairs stay in the
-#: CPU cache (the formula's steps are memory-bound there); the GPU wants large ones
-DEFAULT_CHUNKS = {"cpu": (256, 2048, 1), "cuda": (2048, 4096, 8)}
+#: (cars, minority crops, window positions) per step. On a CPU, blocks of 1024 × 512 pairs
+#: (2 MB) were fastest on two cores (1.46× Wang, 2.6× Monodepth2 over 256 × 2048; same
+#: scores to the bit): the products stay near peak and the formula's memory-bound steps near
+#: the cache. The GPU wants large blocks
+DEFAULT_CHUNKS = {"cpu": (1024, 512, 1), "cuda": (2048, 4096, 8)}
 
 
 def variant_column(variant: str) -> int:

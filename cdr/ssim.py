@@ -11,13 +11,14 @@
 
 Both work on the *patches* of one output row at a time: every window position (channel,
 row, column) is a vector of k² pixels, its local mean a dot product with the window's
-weights. For every car against every minority crop (`pairwise_scores`), the covariance at one
-position is then one matrix product over all pairs, (cars, k²+1) @ (k²+1, minority), with
-−μa and μb appended so that the product is E[ab] − μa·μb itself, and the two denominators and
-the luminance term are products of rank 4 and rank 2. What is left per pair and position is
-a multiply, a divide and a sum, all on blocks that stay in the CPU cache. On two cores this is
-1.8× (Wang) and 4× (Monodepth2) faster than filtering every pair's product image
-(`python -m cdr.bench.near_miss`), and the same code runs on the GPU with larger blocks. Images are float (…, C, H, W) in [0, 1] or
+weights. For every car against every minority crop (`pairwise_scores`), 2σab + C2 at one
+position is then one matrix product over all pairs, (cars, k²+2) @ (k²+2, minority), with
+−2μa, μb and the constant appended to the weighted patches, and the two denominators and the
+luminance term are products of rank 4 and rank 2. What is left per pair and position is a
+multiply, a divide and a sum, on blocks that stay near the CPU cache. On two cores this is
+about 2.6× (Wang) and 10× (Monodepth2) faster than filtering every pair's product image
+(`python -m cdr.bench.near_miss`; docs/method.md §10), and the same code runs on the GPU
+with larger blocks. Images are float (…, C, H, W) in [0, 1] or
 uint8 (divided by 255)."""
 
 from __future__ import annotations
@@ -158,16 +159,20 @@ def md2_dissimilarity(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 class _PairTerms:
     """The pair-independent parts of one output row for one side (cars or minority crops):
-    the weighted patches with the local mean appended (so that a product of the two sides is
-    the covariance), and the factors whose products are the SSIM formula's other terms."""
+    the weighted patches with the local mean and a constant appended (so that a product of
+    the two sides is 2σab + C2), and the factors whose products are the SSIM formula's other
+    terms."""
 
     def __init__(self, kind: SSIMKind, patches: torch.Tensor, side: str):
         mean, var = kind.patch_stats(patches)
         root = torch.as_tensor(np.sqrt(kind.window), dtype=patches.dtype, device=patches.device)
-        sign = -1.0 if side == "a" else 1.0
-        # Σ_k w_k a_k b_k − μa μb = [√w ⊙ a, −μa] · [√w ⊙ b, μb]
-        self.patches = torch.cat([patches * root, (sign * mean)[..., None]], dim=-1)
         one = torch.ones_like(mean)
+        # 2 (Σ_k w_k a_k b_k − μa μb) + C2 = [2√w ⊙ a, −2μa, C2] · [√w ⊙ b, μb, 1]
+        if side == "a":
+            self.patches = torch.cat([2 * patches * root, (-2 * mean)[..., None],
+                                      (C2 * one)[..., None]], dim=-1)
+        else:
+            self.patches = torch.cat([patches * root, mean[..., None], one[..., None]], dim=-1)
         mean_sq = mean.square()
         if side == "a":
             # 2 μa μb + C1 = [2 μa, 1] · [μb, C1]
@@ -213,7 +218,6 @@ def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, 
     b_slices = [slice(s, s + b_chunk) for s in range(0, len(b), b_chunk)]
     sums = [torch.zeros(len(a), len(b[sl]), device=device) for sl in b_slices]
     a_slices = [slice(s, s + a_chunk) for s in range(0, len(a), a_chunk)]
-    c2 = torch.tensor(C2, device=device)  # made once: on a GPU each would be a copy
     with tqdm(total=out_rows * len(a_slices), desc=f"{kind} SSIM pairs", unit="row·chunk",
               disable=not progress, leave=False) as bar:
         for row in range(out_rows):
@@ -229,7 +233,7 @@ def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, 
                         pa, la, da = a_terms.rows(slice(None), p_sl)
                         pb, lb, db = b_terms.rows(b_sl, p_sl)
                         # 2σab + C2
-                        ssim_map = torch.baddbmm(c2, pa, pb.transpose(1, 2), alpha=2)
+                        ssim_map = torch.bmm(pa, pb.transpose(1, 2))
                         ssim_map.mul_(torch.bmm(la, lb.transpose(1, 2)))
                         ssim_map.div_(torch.bmm(da, db.transpose(1, 2)))
                         ssim_map = score.summand(ssim_map)

@@ -49,3 +49,7 @@ test: true
 # build the caches this job reads (generated data, object table, crops, the fast path's
 # feature store) and stop, training nothing: warm them before a sweep or a cluster job
 caches_only: false
+# a job whose resolved config equals a finished job's (output folders aside, same code) takes
+# that job's results instead of training again (cdr/experiment/reuse.py; sweeps that share a
+# series, e.g. make reproduce-synthetic)
+reuse_finished: false

@@ -36,6 +36,7 @@ from cdr.experiment.results import (
     package_versions,
     write_results,
 )
+from cdr.experiment.reuse import finished_job, record_finished, reuse_results
 from cdr.io import atomic_write_json
 from cdr.metrics import scalars
 from cdr.training.datamodule import CDRDataModule
@@ -102,6 +103,9 @@ def run(cfg: DictConfig) -> float:
         return float("nan")
     out = Path(cfg.paths.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.get("reuse_finished") and (source := finished_job(cfg)) is not None:
+        write_run_json(out, cfg)
+        return reuse_results(cfg, source, out)
     try:
         return train(cfg)
     except Exception as err:
@@ -194,6 +198,8 @@ def train(cfg: DictConfig) -> float:
             "test_set": datamodule.test_set, "balancing": datamodule.describe(),
             "fast_path": bool(cfg.fast_path),
             "timings": timings, "wall_time_s": time.time() - started})
+        if trained:
+            record_finished(cfg, out)
         log_hparams(trainer, cfg, model.test_results, metric)
         log.info("test: %s; results in %s", side_by_side(model.test_results),
                  out / "metrics.json")

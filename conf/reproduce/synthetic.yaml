@@ -16,6 +16,9 @@ defaults:
   - override /backbone: efficientnet_lite0
 
 threads: 2
+# the fixed setting is one series of 3b, 3c, 4a and 4b, and rnd / MSE of 3a and 3b: those
+# jobs train once (cdr/experiment/reuse.py)
+reuse_finished: true
 fast_path: true
 backbone:
   input_size: 116
