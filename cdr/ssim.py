@@ -166,21 +166,18 @@ class _PairTerms:
     def __init__(self, kind: SSIMKind, patches: torch.Tensor, side: str):
         mean, var = kind.patch_stats(patches)
         root = torch.as_tensor(np.sqrt(kind.window), dtype=patches.dtype, device=patches.device)
-        one = torch.ones_like(mean)
-        # 2 (Σ_k w_k a_k b_k − μa μb) + C2 = [2√w ⊙ a, −2μa, C2] · [√w ⊙ b, μb, 1]
+        one, mean_sq = torch.ones_like(mean), mean.square()
         if side == "a":
+            # 2 (Σ_k w_k a_k b_k − μa μb) + C2 = [2√w ⊙ a, −2μa, C2] · [√w ⊙ b, μb, 1]
             self.patches = torch.cat([2 * patches * root, (-2 * mean)[..., None],
                                       (C2 * one)[..., None]], dim=-1)
-        else:
-            self.patches = torch.cat([patches * root, mean[..., None], one[..., None]], dim=-1)
-        mean_sq = mean.square()
-        if side == "a":
             # 2 μa μb + C1 = [2 μa, 1] · [μb, C1]
             self.luminance = torch.stack([2 * mean, one], dim=-1)
             # (μa² + μb² + C1)(σa² + σb² + C2), expanded into four products
             self.denominator = torch.stack([(mean_sq + C1) * (var + C2), mean_sq + C1,
                                             var + C2, one], dim=-1)
         else:
+            self.patches = torch.cat([patches * root, mean[..., None], one[..., None]], dim=-1)
             self.luminance = torch.stack([mean, one * C1], dim=-1)
             self.denominator = torch.stack([one, var, mean_sq, mean_sq * var], dim=-1)
 
@@ -191,7 +188,7 @@ class _PairTerms:
 
 @torch.no_grad()
 def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, kind: str, *,
-                    a_chunk: int = 256, b_chunk: int = 2048, position_chunk: int = 1,
+                    a_chunk: int = 1024, b_chunk: int = 512, position_chunk: int = 1,
                     device: torch.device | str = "cpu", progress: bool = False) -> torch.Tensor:
     """Score every image of `a` (M, C, H, W) against every image of `b` (K, C, H, W), uint8 or
     float: (M, K) float32 on `device`.

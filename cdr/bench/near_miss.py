@@ -7,8 +7,8 @@ cars × minority SSIM pairs), for both flavours.
 One pass gives NM1 and NM2 together (`near_miss_table`), so the time printed is that of
 either variant and of both. The cost is linear in the number of cars, so `--fraction` times
 that share of the cars against all minority crops and extrapolates to the full size (the
-output says when it did). Time a few car chunks at least (256 cars each on a CPU, e.g.
-`--cars 26000 --minority 4060 --fraction 0.04`): the minority crops' patches are built once per
+output says when it did). Time a few car chunks at least (1024 cars each on a CPU, e.g.
+`--cars 26000 --minority 4060 --fraction 0.1`): the minority crops' patches are built once per
 window row whatever the number of cars, so a much smaller share overstates the full time.
 Crops are random 58×58 RGB uint8 (speed does not depend on their values)."""
 

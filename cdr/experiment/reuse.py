@@ -10,7 +10,7 @@ costs time. Every job that writes its test results records itself in
 
 - the resolved config with the job's own output folder, the log folder and the task name
   replaced by placeholders (they name where results go, not what they are), and without
-  `resume`, `reuse_finished` and `caches_only`;
+  `resume`, `reuse_finished`, `caches_only` (and Hydra's own node);
 - the code: the git commit and, when tracked files have uncommitted changes, a digest of
   `git diff HEAD` (untracked files are not seen: commit new modules before relying on this).
 
@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 PLACEHOLDERS = {"paths.output_dir": "<output_dir>", "paths.log_dir": "<log_dir>",
                 "task_name": "<task_name>"}
 #: keys that change how a job runs, not its results
-NOT_IN_KEY = ("resume", "reuse_finished", "caches_only")
+NOT_IN_KEY = ("resume", "reuse_finished", "caches_only", "hydra")
 INDEX = "finished_jobs"
 #: the files a reused job gets from the finished one (what sweeps and eval read)
 RESULT_FILES = ("metrics.json", "predictions.csv")

@@ -8,10 +8,10 @@ import subprocess
 
 from conftest import compose
 from omegaconf import open_dict
+from test_experiments import TINY_RUN
 
 from cdr.experiment.reuse import code_identity, job_key
 from cdr.experiment.run import run
-from test_experiments import TINY_RUN
 
 
 def test_the_paper_s_fixed_setting_has_one_key_in_every_sweep(tmp_path):
