@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from cdr.classes import CLASS_NAMES
-from cdr.synthetic import ensure_dataset
 from cdr.synthetic.realism import (
     compare,
     implied_height,
@@ -21,7 +20,6 @@ from cdr.synthetic.realism import (
     prepare_root,
     realism_report,
 )
-from tests.synthetic_helpers import preset_params
 
 #: classes with at least this many real objects are held to the realism bounds
 MIN_REAL_OBJECTS = 10
@@ -30,18 +28,9 @@ IMPLIED_HEIGHT_TOLERANCE = 0.10
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    """60 frames of the preset's world (another seed than the demo's), about 300 label boxes
-    with ground truth, and its objects beside the real frames' ones."""
-    root = tmp_path_factory.mktemp("realism") / "world-s1"
-    ensure_dataset(root, preset_params(seed=1, frames=60), num_workers=2)
-    return root
-
-
-@pytest.fixture(scope="module")
-def objects(world, kitti_object_root, tmp_path_factory):
+def objects(realism_world, kitti_object_root, tmp_path_factory):
     cache = tmp_path_factory.mktemp("realism_cache")
-    synthetic = label_objects(world, prepare_root(world, "labels", cache, 0))
+    synthetic = label_objects(realism_world, prepare_root(realism_world, "labels", cache, 0))
     real = label_objects(kitti_object_root, prepare_root(kitti_object_root, "labels", cache, 0))
     return synthetic, real
 
@@ -91,9 +80,9 @@ def test_aspect_ratio_and_distance_distributions_pass_a_ks_test(objects):
             assert entry["ks"][key] < entry["ks_critical"], (CLASS_NAMES[c], key, entry["ks"])
 
 
-def test_report_files(world, kitti_object_root, tmp_path):
+def test_report_files(realism_world, kitti_object_root, tmp_path):
     out = tmp_path / "report"
-    realism_report(kitti_object_root, world, out, tmp_path / "cache")
+    realism_report(kitti_object_root, realism_world, out, tmp_path / "cache")
     data = json.loads((out / "realism.json").read_text())
     car = data["classes"]["car"]
     assert car["real"]["n"] == 46 and car["synthetic"]["n"] > 150

@@ -46,14 +46,6 @@ def tiny(tmp_path_factory) -> Path:
     return root
 
 
-@pytest.fixture(scope="session")
-def realism_root(tmp_path_factory) -> Path:
-    """60 frames of another seed: about 320 label objects and 150 detections."""
-    root = tmp_path_factory.mktemp("synthetic") / "realism-s1"
-    ensure_dataset(root, preset_params(seed=1, frames=60), num_workers=2)
-    return root
-
-
 def frame_files(root: Path, frame_id: str) -> dict[str, bytes]:
     out = {}
     for pattern in FILES:
@@ -377,11 +369,11 @@ def _realism(root: Path, kitti_root: Path, cache: Path):
     return synthetic.mean(), real.mean(), error.mean(), bins, len(synthetic), len(error)
 
 
-def test_realism_against_kitti(realism_root, kitti_object_root, tmp_path):
+def test_realism_against_kitti(realism_world, kitti_object_root, tmp_path):
     """A pinhole prior (class-mean heights, label boxes) errs on the synthetic frames as on
     the real ones; the Monodepth2-like baseline has a network's error, growing with
     distance."""
-    synthetic, real, base, bins, n_labels, n_base = _realism(realism_root, kitti_object_root,
+    synthetic, real, base, bins, n_labels, n_base = _realism(realism_world, kitti_object_root,
                                                              tmp_path)
     assert n_labels > 250 and n_base > 120
     assert 0.7 * real <= synthetic <= 1.3 * real, (synthetic, real)
