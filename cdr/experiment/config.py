@@ -202,7 +202,9 @@ class RunSpec:
             "batch_size": int(dm.batch_size), "eval_batch_size": dm.eval_batch_size,
             "num_workers": int(dm.num_workers), "pin_memory": bool(dm.pin_memory),
             "seed": int(cfg.seed), "split_seed": int(dm.split_seed), "augment": bool(dm.augment),
-            "beta": float(cfg.beta), "near_miss_device": cfg.sampling.device}
+            "beta": float(cfg.beta), "near_miss_device": cfg.sampling.device,
+            # a head that takes the box inputs alone reads no crops
+            "with_crops": bool(cfg.model.get("image_features", True))}
         return cls(protocol=protocol, prepare=prepare, sampling=sampling, module=module,
                    datamodule=datamodule, fast_path=bool(cfg.fast_path),
                    aug_views=int(cfg.aug_views), features_seed=int(cfg.features_seed))

@@ -346,7 +346,9 @@ def evaluate(cfg: DictConfig) -> dict:
     splits = {"test": ("test",), "pool": ("pool",), "all": ("pool", "test")}.get(cfg.split)
     if splits is None:
         raise ConfigError(f"split: test, pool or all, got {cfg.split!r}")
-    datamodule = CDRDataModule.for_evaluation(prepared, splits, int(cfg.batch_size))
+    datamodule = CDRDataModule.for_evaluation(
+        prepared, splits, int(cfg.batch_size),
+        with_crops=bool(model.hparams.get("image_features", True)))
     datamodule.setup("test")
     if not len(datamodule.test_rows):
         raise ConfigError(f"split: {prepared.table_path} has no {cfg.split} objects")

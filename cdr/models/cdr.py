@@ -161,11 +161,12 @@ class CDRNet(nn.Module):
                 features: torch.Tensor | None = None, cls: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Distances (B,) in metres and α (B,) from crops or from precomputed features (and
-        the boxes' class ids, for a network with box inputs)."""
-        if (crops is None) == (features is None):
-            raise ValueError("CDRNet: give crops or features")
+        the boxes' class ids, for a network with box inputs; a network without image features
+        needs neither crops nor features)."""
         if not self.image_features:  # the head takes the box inputs alone: skip the backbone
             features = box.new_zeros((len(box), 0), dtype=torch.float32)
+        elif (crops is None) == (features is None):
+            raise ValueError("CDRNet: give crops or features")
         elif features is None:
             features = self.embed(crops)
         box = box.float()

@@ -1,7 +1,8 @@
 """The batch format shared by the DataModule and the LightningModule.
 
 A batch holds either crops (uint8, or float in [0, 1] after augmentation) or precomputed
-backbone features (the fast path), plus everything the decoder, the losses and the metrics
+backbone features (the fast path), or neither for a head that takes the box inputs alone,
+plus everything the decoder, the losses and the metrics
 need. Boxes are in the frame's own pixels; normalisation happens in the model, so a batch
 means the same under both protocols."""
 
@@ -36,7 +37,8 @@ class Batch:
     object_id: torch.Tensor
     #: (B, 3, S, S) uint8, or float in [0, 1] once augmented; None on the fast path
     crops: torch.Tensor | None = None
-    #: (B, C) backbone features (fast path); None when crops are given
+    #: (B, C) backbone features (fast path); None when crops are given. Neither: for a head
+    #: that takes the box inputs alone (model.image_features=false)
     features: torch.Tensor | None = None
     #: (B,) bool: rows the training augmentation may change (minority-class training samples)
     augment: torch.Tensor | None = None
@@ -50,8 +52,8 @@ class Batch:
     share_step: int = 1
 
     def __post_init__(self):
-        if (self.crops is None) == (self.features is None):
-            raise ValueError("a batch holds either crops or features")
+        if self.crops is not None and self.features is not None:
+            raise ValueError("a batch holds crops or features, not both")
 
     def __len__(self) -> int:
         return len(self.cls)

@@ -132,6 +132,8 @@ class RowsDataset(Dataset):
         inputs = {}
         if self.crops is not None:
             inputs["crops"] = self.crops[rows]
+        elif self.features is None:  # a head that takes the box inputs alone
+            pass
         elif self.views is None:
             inputs["features"] = self.features[rows]
         else:  # fast path: one of each row's stored views, drawn per (seed, epoch, batch)
@@ -162,7 +164,7 @@ class CDRDataModule(L.LightningDataModule):
                  split_seed: int = 0, augment: bool = True, beta: float = 0.99,
                  near_miss_device: str = "auto", features: FeatureStore | None = None,
                  output_dir: str | Path | None = None, test_splits: tuple[str, ...] = ("test",),
-                 balance: bool = True):
+                 balance: bool = True, with_crops: bool = True):
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"datamodule.batch_size: must be >= 1, got {batch_size}")
@@ -177,6 +179,10 @@ class CDRDataModule(L.LightningDataModule):
         self.features = features
         self.output_dir = Path(output_dir) if output_dir else None
         self.test_splits, self.balance = tuple(test_splits), balance
+        #: False for a head that takes the box inputs alone (model.image_features=false):
+        #: batches carry no crops, nothing is augmented, and the crops are loaded only when
+        #: near-miss balancing scores them
+        self.with_crops = with_crops
         self.table = None
         #: where the test objects come from: {"source": "split lists"}, or the held-out frames
         self.test_set: dict | None = None
@@ -185,11 +191,12 @@ class CDRDataModule(L.LightningDataModule):
 
     @classmethod
     def for_evaluation(cls, prepared: Prepared, splits: tuple[str, ...] = ("test",),
-                       batch_size: int = 512) -> CDRDataModule:
+                       batch_size: int = 512, with_crops: bool = True) -> CDRDataModule:
         """Only a test loader over the objects of `splits` ("pool", "test"): no balancing,
         no augmentation (eval.py)."""
         return cls(prepared, ProtocolSpec(), SamplingSpec(strategy="none"),
-                   batch_size=batch_size, augment=False, test_splits=splits, balance=False)
+                   batch_size=batch_size, augment=False, test_splits=splits, balance=False,
+                   with_crops=with_crops)
 
     # --- setup ------------------------------------------------------------------------------
 
@@ -217,6 +224,10 @@ class CDRDataModule(L.LightningDataModule):
                         unit, ", ".join(held))
         self.pool_index = np.flatnonzero(source == "pool")
         self.test_rows = np.flatnonzero(np.isin(source, self.test_splits))
+        self.crops = None
+        near_miss = self.balance and self.sampling.strategy in NEAR_MISS_STRATEGIES
+        if not (self.with_crops or near_miss):
+            return
         # one uint8 tensor in table order (the cache stores one array per split)
         pool, test = (self.prepared.load_crops(split) for split in ("pool", "test"))
         crops = np.empty((len(table), *pool.shape[1:]), dtype=np.uint8)
@@ -289,6 +300,8 @@ class CDRDataModule(L.LightningDataModule):
                           persistent_workers=self.num_workers > 0)
 
     def _dataset(self, rows: np.ndarray, training: bool) -> RowsDataset:
+        if not self.with_crops:
+            return RowsDataset(self.meta, rows, seed=self.seed)
         augment = None
         if training and self.augment and self.features is None:
             augment = augmentation_eligible(self.meta["cls"][rows], training=True).numpy()

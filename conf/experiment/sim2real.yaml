@@ -10,7 +10,7 @@
 #   + box inputs (geometry / geometry and class)                  4.61 / 4.53
 #   box inputs alone, lr 3e-4 80 epochs / lr 1e-3 300 epochs      4.06 / 3.97
 #   the latter with beta=0 / loss=mse                             3.95 / 3.95 (mse 3.947)
-# `train.py experiment=sim2real` trains one seed (about 2 minutes once the data set exists);
+# `train.py experiment=sim2real` trains one seed (about a minute once the data set exists);
 # `make sim2real` trains seeds 0-2 and tests each on the real frames (REAL=<object root>).
 defaults:
   - override /data: synthetic_demo

@@ -275,6 +275,8 @@ def test_a_head_without_image_features_sees_the_box_inputs_alone():
     crops = torch.randint(0, 256, (2, 3, 58, 58), dtype=torch.uint8)  # two different crops
     d, _ = net(box, size, f, f, crops=crops, cls=torch.tensor([2, 2]))
     assert d[0] == d[1]
+    # it needs no crops at all (the DataModule gives it none: with_crops=False)
+    assert torch.equal(net(box, size, f, f, cls=torch.tensor([2, 2]))[0], d)
     assert net.describe()["image_features"] is False
     with pytest.raises(ValueError, match="needs model.box_inputs=true"):
         tiny_net(image_features=False)

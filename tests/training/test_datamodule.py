@@ -63,6 +63,26 @@ def test_batches_and_their_seeds(synthetic_tiny):
             assert b.augment is None
 
 
+def test_a_box_inputs_only_head_gets_the_same_batches_without_crops(synthetic_tiny):
+    _, prepared = synthetic_tiny
+    with_crops = datamodule(prepared)
+    box_only = datamodule(prepared, with_crops=False)
+    assert box_only.crops is None  # nothing read from the crop cache
+    for loader in ("train_dataloader", "val_dataloader", "test_dataloader"):
+        a = epoch_batches(getattr(with_crops, loader)(), 1)
+        b = epoch_batches(getattr(box_only, loader)(), 1)
+        assert [x.object_id.tolist() for x in a] == [x.object_id.tolist() for x in b]
+        assert all(x.crops is None and x.features is None and x.augment is None for x in b)
+        assert all(torch.equal(x.box, y.box) and torch.equal(x.distance, y.distance)
+                   for x, y in zip(a, b))
+    # near-miss balancing scores crops: they are read for it, and still not batched
+    nm = datamodule(prepared, with_crops=False, sampling=SamplingSpec("nm1", majority_size=20))
+    assert nm.crops is not None
+    assert np.array_equal(nm.balanced.train, datamodule(
+        prepared, sampling=SamplingSpec("nm1", majority_size=20)).balanced.train)
+    assert all(x.crops is None for x in epoch_batches(nm.train_dataloader(), 0))
+
+
 def test_augmentation_changes_minority_training_samples_only(synthetic_tiny):
     _, prepared = synthetic_tiny
     dm = datamodule(prepared, batch_size=64)
