@@ -128,3 +128,17 @@ def link_raw_drive(kitti_raw_root: Path, raw: Path, drive: str) -> Path:
         for f in (kitti_raw_root / drive / sub).iterdir():
             (day / drive / sub / f.name).symlink_to(f)
     return day
+
+
+@pytest.fixture(scope="session")
+def realism_world(tmp_path_factory) -> Path:
+    """60 frames of the synthetic_tiny preset's world with another seed than the demo's:
+    about 320 label objects and 150 detections with ground truth, to hold beside the real
+    frames (generated once for tests/synthetic/test_synthetic.py and test_realism.py; the
+    tests only read it)."""
+    from cdr.synthetic import ensure_dataset
+    from tests.synthetic_helpers import preset_params
+
+    root = tmp_path_factory.mktemp("synthetic") / "realism-s1"
+    ensure_dataset(root, preset_params(seed=1, frames=60), num_workers=2)
+    return root
