@@ -13,7 +13,7 @@ import torch
 
 from cdr.errors import check_choice
 from cdr.io import atomic_save_npy, cache_lock, stable_hash
-from cdr.ssim import KINDS, pairwise_scores
+from cdr.ssim import CPU_BLOCK, KINDS, pairwise_scores
 
 log = logging.getLogger(__name__)
 
@@ -26,11 +26,9 @@ NEAR_MISS_FLAVOURS = {"clean": "wang", "authors": "md2"}
 NEAR_MISS_KN = 10
 #: bumped when the near-miss scores change, so cached scores made by older code are not reused
 NEAR_MISS_CODE_VERSION = 2
-#: (cars, minority crops, window positions) per step. On a CPU, blocks of 1024 × 512 pairs
-#: (2 MB) were fastest on two cores (1.46× Wang, 2.6× Monodepth2 over 256 × 2048; same
-#: scores to the bit): the products stay near peak and the formula's memory-bound steps near
-#: the cache. The GPU wants large blocks
-DEFAULT_CHUNKS = {"cpu": (1024, 512, 1), "cuda": (2048, 4096, 8)}
+#: (cars, minority crops, window positions) per step: the CPU's blocks are cdr.ssim.CPU_BLOCK;
+#: the GPU wants large blocks
+DEFAULT_CHUNKS = {"cpu": (*CPU_BLOCK, 1), "cuda": (2048, 4096, 8)}
 
 
 def variant_column(variant: str) -> int:

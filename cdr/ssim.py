@@ -30,6 +30,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+#: (a images, b images) per block of `pairwise_scores` on a CPU: 1024 × 512 pairs (2 MB) were
+#: fastest on two cores (1.46× Wang, 2.6× Monodepth2 over 256 × 2048; same scores to the bit):
+#: the products stay near peak and the formula's memory-bound steps near the cache
+CPU_BLOCK = (1024, 512)
+
 #: SSIM constants of Wang et al. (K1 = 0.01, K2 = 0.03, data range 1); Monodepth2 uses the same
 C1 = 0.01 ** 2
 C2 = 0.03 ** 2
@@ -188,7 +193,7 @@ class _PairTerms:
 
 @torch.no_grad()
 def pairwise_scores(a: torch.Tensor | np.ndarray, b: torch.Tensor | np.ndarray, kind: str, *,
-                    a_chunk: int = 1024, b_chunk: int = 512, position_chunk: int = 1,
+                    a_chunk: int = CPU_BLOCK[0], b_chunk: int = CPU_BLOCK[1], position_chunk: int = 1,
                     device: torch.device | str = "cpu", progress: bool = False) -> torch.Tensor:
     """Score every image of `a` (M, C, H, W) against every image of `b` (K, C, H, W), uint8 or
     float: (M, K) float32 on `device`.
