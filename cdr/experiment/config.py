@@ -41,9 +41,35 @@ def resumed_folder(resume) -> str | None:
     return os.path.abspath(str(resume))
 
 
+_claimed_run_dirs: dict[str, str] = {}
+
+
 def run_dir(resume, new: str) -> str:
-    """hydra.run.dir: a resumed run goes on in its own folder, any other job in a new one."""
-    return resumed_folder(resume) or new
+    """hydra.run.dir: a resumed run goes on in its own folder, any other job in a new one.
+
+    `new` is named by the start time to the second, so two jobs started in the same second (two
+    shells, a script that starts runs in a loop) would share one folder and overwrite each
+    other's checkpoints and metrics. The first job claims the folder by creating it (mkdir is
+    atomic); a later one takes `<time>_1`, `<time>_2`, ... The claim is kept for the process, so
+    every resolution of hydra.run.dir in one job gives the same folder."""
+    resumed = resumed_folder(resume)
+    if resumed:
+        return resumed
+    if new not in _claimed_run_dirs:
+        _claimed_run_dirs[new] = _claim_new_folder(new)
+    return _claimed_run_dirs[new]
+
+
+def _claim_new_folder(path: str) -> str:
+    """Create `path`, or `path_1`, `path_2`, ... where it exists; returns the one created."""
+    candidate, n = path, 0
+    while True:
+        try:
+            os.makedirs(candidate)
+            return candidate
+        except FileExistsError:
+            n += 1
+            candidate = f"{path}_{n}"
 
 
 def output_subdir(resume) -> str | None:

@@ -1,4 +1,5 @@
-# Run and sweep folders under paths.log_dir, named by task and time; `resume=<run folder>`
+# Run and sweep folders under paths.log_dir, named by task and time (a run started in the
+# same second as another takes `<time>_1`, cdr.experiment.config.run_dir); `resume=<run folder>`
 # goes on in that folder, whose .hydra/ keeps the config and overrides it was started with.
 run:
   dir: ${cdr_run_dir:${oc.select:resume,null},${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}}
