@@ -74,9 +74,10 @@ def machine_error(err: BaseException, path: str | os.PathLike | None = None
 
 
 def check_choice(key: str, value, allowed) -> str:
-    """`value` if it is one of `allowed`, else a ValueError naming the key."""
+    """`value` if it is one of `allowed`, else a ValueError naming the key: the one check of a
+    setting that takes one of several values, and its one message format."""
     if value not in allowed:
-        raise ValueError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
+        raise ValueError(f"{key}: must be one of {', '.join(map(str, allowed))}; got {value!r}")
     return value
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from conftest import RunIf
 
-from cdr.augment import augment_batch
+from cdr.method.augment import augment_batch
 from cdr.models.backbone import build_backbone
 
 

@@ -10,12 +10,11 @@ from conftest import ROOT
 
 #: wings from the bottom up; a module may import modules of its own rank or below
 RANKS = [
-    {"cdr", "cdr.errors", "cdr.io", "cdr.device", "cdr.seeds", "cdr.classes", "cdr.protocol",
-     "cdr.workers"},
+    {"cdr", "cdr.errors", "cdr.io", "cdr.device", "cdr.seeds", "cdr.classes", "cdr.workers"},
     {"cdr.data"},
     {"cdr.synthetic"},
     {"cdr.models"},
-    {"cdr.losses", "cdr.metrics", "cdr.prior", "cdr.augment", "cdr.ssim", "cdr.balancing", "cdr.near_miss"},
+    {"cdr.method"},
     {"cdr.training"},
     {"cdr.inference"},
     {"cdr.experiment"},

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from cdr.near_miss import DEFAULT_CHUNKS, NEAR_MISS_FLAVOURS, NEAR_MISS_KN, near_miss_table
+from cdr.method.near_miss import DEFAULT_CHUNKS, NEAR_MISS_FLAVOURS, NEAR_MISS_KN, near_miss_table
 
 
 def time_flavour(cars: torch.Tensor, minority: torch.Tensor, flavour: str, kn: int,

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cdr.balancing import SamplingSpec
 from cdr.classes import MAJORITY_CLASS
-from cdr.protocol import ProtocolSpec
+from cdr.method.balancing import SamplingSpec
+from cdr.method.protocol import ProtocolSpec
 from cdr.training.batch import Batch
 from cdr.training.datamodule import CDRDataModule, EpochBatches, EpochOrder, RowsDataset
 from cdr.training.module import CDRModule

@@ -14,8 +14,6 @@ from dataclasses import dataclass, fields
 import torch
 import torch.nn.functional as F
 
-from cdr.protocol import PROTOCOL_CHOICES
-
 #: the nominal KITTI frame (width, height); the working size is this divided by rfactor
 NOMINAL_SIZE = (1242, 375)
 
@@ -31,14 +29,15 @@ DEFAULT_FILTER = "bicubic_aa"
 #: [clean] zeros go where the window left the image, so the box centre stays at the crop
 #: centre; [authors] the clipped window is padded on both sides equally and the first 2·half
 #: pixels kept, which shifts clipped crops (the authors' CDRDataset)
-PADDING_MODES = PROTOCOL_CHOICES["padding"]
+PADDING_MODES = ("authors", "clean")
 
-BOX_NORMS = PROTOCOL_CHOICES["box_norm"]
+#: what boxes are normalised by: [authors] the nominal 1242x375, [clean] the frame's own size
+BOX_NORMS = ("nominal", "frame")
 
 #: how the box centre on the working grid is computed: [clean] "exact", in integers; [authors]
 #: "float32", the authors' float32 arithmetic (CDRDataset.__init__), which lands just above
 #: the integer for some boxes with x1 + x2 = 4k and moves their window one column right
-CENTRES = PROTOCOL_CHOICES["centre"]
+CENTRES = ("float32", "exact")
 
 #: bumped whenever the crop arithmetic changes, so caches made by older code are rebuilt
 CROP_CODE_VERSION = 1

@@ -23,14 +23,14 @@ from hydra.utils import get_object
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from cdr import PROJECT_ROOT
-from cdr.balancing import SamplingSpec
 from cdr.data.crops import CropSpec
 from cdr.data.prepare import DataSpec
 from cdr.errors import ConfigError
-from cdr.losses import LOSSES
+from cdr.method.balancing import SamplingSpec
+from cdr.method.losses import LOSSES
+from cdr.method.protocol import ProtocolSpec
 from cdr.models.backbone import check_input_settings
 from cdr.models.decoders import DECODERS
-from cdr.protocol import ProtocolSpec
 
 
 def halving_widths(first: int, layers: int) -> ListConfig:

@@ -1,6 +1,6 @@
 """The paper's figures (Figures 3-4): MAE per class and MAE per distance bin for each swept
 setting, bars showing the spread over seeds, the reference series alongside (the Monodepth2
-baseline, and the pinhole prior with training-split heights, cdr.prior), and the weighted and
+baseline, and the pinhole prior with training-split heights, cdr.method.prior), and the weighted and
 unweighted average MAE of each series in the top-left corner.
 
 Each plotting function returns the figure and the numbers it drew, so tests can assert on

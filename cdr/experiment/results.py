@@ -2,12 +2,12 @@
 
 metrics.json, schema version 1:
     schema_version  1
-    metrics         the test metrics (cdr.metrics.DistanceMetrics.compute): n, mae_weighted,
+    metrics         the test metrics (cdr.method.metrics.DistanceMetrics.compute): n, mae_weighted,
                     mae_unweighted, abs_rel, rmse, per_class {name: {mae, count}}, per_bin
                     {"lo-hi": {mae, count}}, baseline {... on the objects that have one, with
                     cdr_on_same_objects}, sigma {mean_m, within_1sigma, within_2sigma, nll}
                     (WKLD only), prior and prior_kitti {... the pinhole priors on the same
-                    objects: training-split and KITTI heights, cdr.prior}
+                    objects: training-split and KITTI heights, cdr.method.prior}
     by_split        the same per test split list when the test set has several (e.g. the
                     Eigen test frames alone: "eigen/test_files.txt")
     run             seed, protocol, config overrides, git commit, package versions, and
@@ -32,8 +32,8 @@ import torch
 from cdr import PROJECT_ROOT
 from cdr.classes import CLASS_NAMES
 from cdr.io import atomic_write_json, atomic_write_text
-from cdr.metrics import metrics_from_rows
-from cdr.prior import PRIOR_NAMES
+from cdr.method.metrics import metrics_from_rows
+from cdr.method.prior import PRIOR_NAMES
 
 SCHEMA_VERSION = 1
 PACKAGES = ("cdr", "torch", "lightning", "torchmetrics", "hydra-core", "omegaconf", "numpy",

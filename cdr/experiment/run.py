@@ -44,7 +44,7 @@ from cdr.experiment.results import (
 )
 from cdr.experiment.reuse import finished_job, record_finished, reuse_results
 from cdr.io import atomic_write_json
-from cdr.metrics import scalars
+from cdr.method.metrics import scalars
 from cdr.training.checkpoints import AtomicCheckpointIO, checkpoint_record, resolve_checkpoint
 from cdr.training.datamodule import CDRDataModule
 from cdr.training.features import FeatureStore, feature_store

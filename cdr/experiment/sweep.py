@@ -47,7 +47,7 @@ from cdr.experiment.plots import (
     sweep_thumbnail,
 )
 from cdr.io import atomic_path, atomic_write_json, atomic_write_text
-from cdr.metrics import BINS, bin_name
+from cdr.method.metrics import BINS, bin_name
 
 log = logging.getLogger(__name__)
 

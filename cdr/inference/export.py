@@ -29,7 +29,7 @@ from torch.export import Dim, ExportedProgram
 from cdr.data.crops import NOMINAL_SIZE
 from cdr.errors import ConfigError
 from cdr.inference.predictor import TRAINING_SIZE_TOLERANCE, FrameDistances, Predictor, working_grid
-from cdr.losses import sigma_metres
+from cdr.method.losses import sigma_metres
 
 METADATA_FILE = "cdr.json"
 

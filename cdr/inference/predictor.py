@@ -52,7 +52,7 @@ from cdr.data.boxes import (
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_resized, resize_frames
 from cdr.data.readers import projection_matrix, read_key_value_file
 from cdr.errors import DataError
-from cdr.losses import sigma_metres
+from cdr.method.losses import sigma_metres
 from cdr.models.decoders import KITTI_NORMALISED_FOCAL
 from cdr.training.checkpoints import resolve_checkpoint
 from cdr.training.module import load_module, read_checkpoint

@@ -16,17 +16,17 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from cdr.augment import augment_batch, augment_generator, augmentation_eligible
-from cdr.balancing import BalancedSplit, SamplingSpec, balance_pool
 from cdr.classes import CLASS_NAMES, MAJORITY_CLASS
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
 from cdr.errors import ConfigError
 from cdr.io import atomic_write_json, stable_hash
-from cdr.losses import effective_number_weights
-from cdr.near_miss import NEAR_MISS_STRATEGIES, NearMissScorer
-from cdr.prior import fit_heights
-from cdr.protocol import ProtocolSpec
+from cdr.method.augment import augment_batch, augment_generator, augmentation_eligible
+from cdr.method.balancing import BalancedSplit, SamplingSpec, balance_pool
+from cdr.method.losses import effective_number_weights
+from cdr.method.near_miss import NEAR_MISS_STRATEGIES, NearMissScorer
+from cdr.method.prior import fit_heights
+from cdr.method.protocol import ProtocolSpec
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch, make_batch, meta_from_table
 from cdr.training.features import FeatureStore
@@ -340,7 +340,7 @@ class CDRDataModule(L.LightningDataModule):
 
     def prior_heights(self) -> list[float]:
         """The pinhole prior's per-class heights, fitted on the training split's originals
-        (oversampled copies left out; cdr.prior.fit_heights)."""
+        (oversampled copies left out; cdr.method.prior.fit_heights)."""
         rows = torch.as_tensor(self.train_rows[~self.balanced.train_is_copy])
         box = self.meta["box"][rows]
         return fit_heights(self.meta["distance"][rows].numpy(), (box[:, 3] - box[:, 1]).numpy(),

@@ -30,7 +30,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from cdr.augment import augment_batch, augment_generator, augmentation_eligible
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
 from cdr.io import (
@@ -43,6 +42,7 @@ from cdr.io import (
     verified,
     write_manifest,
 )
+from cdr.method.augment import augment_batch, augment_generator, augmentation_eligible
 from cdr.seeds import derived_seed
 
 log = logging.getLogger(__name__)

@@ -13,11 +13,11 @@ import torch
 from cdr.classes import NUM_CLASSES, class_table
 from cdr.data.crops import CropSpec
 from cdr.errors import DataError, UserError, load_failure
-from cdr.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
-from cdr.metrics import DistanceMetrics, metrics_from_rows, scalars
+from cdr.method.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
+from cdr.method.metrics import DistanceMetrics, metrics_from_rows, scalars
+from cdr.method.prior import kitti_heights, prior_distance
 from cdr.models.backbone import WeightsError, build_backbone
 from cdr.models.cdr import DEFAULT_WIDTHS, CDRNet
-from cdr.prior import kitti_heights, prior_distance
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch
 from cdr.training.checkpoints import resolve_checkpoint
@@ -36,7 +36,7 @@ class CDRModule(L.LightningModule):
     backbone: keyword arguments of `cdr.models.backbone.build_backbone`.
     crop: CropSpec fields (cfactor, rfactor, filter, padding, box_norm, centre).
     class_weights: (7,) weights w_c, computed from the training data before the model is
-        built (`cdr.losses.effective_number_weights`); kept in a buffer.
+        built (`cdr.method.losses.effective_number_weights`); kept in a buffer.
     save_backbone: "auto" saves the backbone's weights only when it is trained; a frozen
         backbone is stored as its identity (weights hash and source) and re-attached on load.
     focal: the decoder's focal lengths, "calib" (each frame's calibration) or "fixed" (the
@@ -45,7 +45,7 @@ class CDRModule(L.LightningModule):
     camera: the training data's normalised focal lengths {"fx_norm": f_x/W, "fy_norm": f_y/H}
         (medians), so prediction can warn about a camera with another field of view.
     prior_heights: the pinhole prior's per-class heights H_c fitted on the training split
-        (cdr.prior.fit_heights), so every test — eval.py on another data set too — reports
+        (cdr.method.prior.fit_heights), so every test — eval.py on another data set too — reports
         the prior of the model's own training data beside it (None: only KITTI's heights).
     """
 
@@ -147,7 +147,7 @@ class CDRModule(L.LightningModule):
             **self.priors(batch)})
 
     def priors(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """The pinhole priors of a batch's objects (cdr.prior): with the training heights
+        """The pinhole priors of a batch's objects (cdr.method.prior): with the training heights
         (NaN when the model has none) and with KITTI's."""
         box_height = batch.box[:, 3] - batch.box[:, 1]
         heights = self.hparams.get("prior_heights")

@@ -171,7 +171,7 @@ def test_a_damaged_feature_store_is_rebuilt(prepared, caplog):
 
 
 def test_damaged_near_miss_scores_are_computed_again(tmp_path, caplog):
-    from cdr.near_miss import NearMissScorer
+    from cdr.method.near_miss import NearMissScorer
 
     rng = np.random.default_rng(0)
     crops = rng.integers(0, 255, (12, 3, 16, 16), dtype=np.uint8)

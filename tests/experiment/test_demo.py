@@ -15,7 +15,7 @@ from conftest import ROOT
 
 from cdr.classes import CLASS_NAMES, NUM_CLASSES
 from cdr.data.table import read_table
-from cdr.prior import KITTI_HEIGHTS
+from cdr.method.prior import KITTI_HEIGHTS
 
 
 def training_heights_prior_mae(table, split: dict) -> float:

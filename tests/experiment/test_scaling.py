@@ -193,7 +193,7 @@ def test_ddp_launches_that_would_not_run_this_job_are_refused():
 
 
 def test_augmenting_a_share_draws_what_one_process_draws():
-    from cdr.augment import augment_batch, augment_generator
+    from cdr.method.augment import augment_batch, augment_generator
 
     crops = torch.randint(0, 256, (7, 3, 16, 16), dtype=torch.uint8)
     eligible = torch.tensor([1, 1, 0, 1, 1, 1, 0], dtype=torch.bool)

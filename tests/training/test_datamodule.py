@@ -11,12 +11,12 @@ import pytest
 import torch
 from conftest import compose
 
-from cdr.balancing import SamplingSpec
 from cdr.classes import MAJORITY_CLASS
 from cdr.errors import ConfigError
 from cdr.experiment.config import RunSpec, crop_spec, protocol_spec, sampling_spec, validate
-from cdr.losses import effective_number_weights
-from cdr.protocol import ProtocolSpec
+from cdr.method.balancing import SamplingSpec
+from cdr.method.losses import effective_number_weights
+from cdr.method.protocol import ProtocolSpec
 from cdr.training.datamodule import CDRDataModule
 
 AUTHORS = ProtocolSpec()

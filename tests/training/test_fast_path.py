@@ -10,12 +10,12 @@ import pytest
 import torch
 from conftest import compose
 
-from cdr.balancing import SamplingSpec
 from cdr.classes import MAJORITY_CLASS
 from cdr.experiment.run import run
+from cdr.method.balancing import SamplingSpec
+from cdr.method.protocol import ProtocolSpec
 from cdr.models.backbone import Backbone, build_backbone
 from cdr.models.cdr import CDRNet
-from cdr.protocol import ProtocolSpec
 from cdr.training.datamodule import CDRDataModule
 from cdr.training.features import feature_store
 

@@ -13,7 +13,7 @@ import torch
 
 from cdr.errors import check_choice
 from cdr.io import atomic_save_npy, cache_lock, stable_hash, verified, write_manifest
-from cdr.ssim import CPU_BLOCK, KINDS, pairwise_scores
+from cdr.method.ssim import CPU_BLOCK, KINDS, pairwise_scores
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +26,7 @@ NEAR_MISS_FLAVOURS = {"clean": "wang", "authors": "md2"}
 NEAR_MISS_KN = 10
 #: bumped when the near-miss scores change, so cached scores made by older code are not reused
 NEAR_MISS_CODE_VERSION = 2
-#: (cars, minority crops, window positions) per step: the CPU's blocks are cdr.ssim.CPU_BLOCK;
+#: (cars, minority crops, window positions) per step: the CPU's blocks are cdr.method.ssim.CPU_BLOCK;
 #: the GPU wants large blocks
 DEFAULT_CHUNKS = {"cpu": (*CPU_BLOCK, 1), "cuda": (2048, 4096, 8)}
 

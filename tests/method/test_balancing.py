@@ -7,11 +7,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from cdr import balancing, near_miss
-from cdr.balancing import balance_pool, split_authors, split_clean
+from cdr.method import balancing, near_miss
 from cdr.classes import MAJORITY_CLASS, NUM_CLASSES
-from cdr.near_miss import NearMissScorer, near_miss_scores
-from cdr.ssim import ssim_wang
+from cdr.method.balancing import balance_pool, split_authors, split_clean
+from cdr.method.near_miss import NearMissScorer, near_miss_scores
+from cdr.method.ssim import ssim_wang
 
 CAR = MAJORITY_CLASS
 CLEAN = dict(split="clean", oversample="copy", weight_counts="clean")

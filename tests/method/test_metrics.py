@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from cdr.metrics import DistanceMetrics, distance_bin, scalars
+from cdr.method.metrics import DistanceMetrics, distance_bin, scalars
 
 nan = float("nan")
 # class, target, prediction, baseline, sigma

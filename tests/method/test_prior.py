@@ -1,4 +1,4 @@
-"""The pinhole prior (cdr.prior): heights fitted as the median of d · h / f_y, KITTI's heights
+"""The pinhole prior (cdr.method.prior): heights fitted as the median of d · h / f_y, KITTI's heights
 for absent classes, d = f_y · H_c / h_box, and its metrics beside the model's."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from cdr.classes import CLASS_NAMES
-from cdr.metrics import metrics_from_rows, scalars
-from cdr.prior import KITTI_HEIGHTS, fit_heights, kitti_heights, prior_distance
+from cdr.method.metrics import metrics_from_rows, scalars
+from cdr.method.prior import KITTI_HEIGHTS, fit_heights, kitti_heights, prior_distance
 
 CAR, PERSON, TRUCK = (CLASS_NAMES.index(n) for n in ("car", "person", "truck"))
 

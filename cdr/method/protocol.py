@@ -6,12 +6,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from cdr.data.crops import BOX_NORMS, CENTRES, PADDING_MODES
+from cdr.errors import check_choice
+from cdr.models.backbone import TRAIN_MODES
+from cdr.models.decoders import FOCAL_MODES
+
 PROTOCOLS = ("authors", "clean")
-PROTOCOL_CHOICES = {"padding": ("authors", "clean"), "box_norm": ("nominal", "frame"),
-                    "train_mode": ("authors", "eval"), "split": ("authors", "clean"),
-                    "oversample": ("random", "copy"), "near_miss": ("authors", "clean"),
-                    "weight_counts": ("authors", "clean"), "centre": ("float32", "exact"),
-                    "focal": ("fixed", "calib")}
+#: the values of each switch: the crop's and the model's from the code that acts on them, the
+#: sampling switches' here (cdr.method.balancing and cdr.method.near_miss take them from here)
+PROTOCOL_CHOICES = {"padding": PADDING_MODES, "box_norm": BOX_NORMS, "centre": CENTRES,
+                    "train_mode": TRAIN_MODES, "focal": FOCAL_MODES,
+                    "split": ("authors", "clean"), "oversample": ("random", "copy"),
+                    "near_miss": ("authors", "clean"), "weight_counts": ("authors", "clean")}
 
 
 @dataclass(frozen=True)
@@ -30,12 +36,9 @@ class ProtocolSpec:
     focal: str = "fixed"
 
     def __post_init__(self):
-        if self.name not in PROTOCOLS:
-            raise ValueError(f"protocol.name: must be one of {PROTOCOLS}, got {self.name!r}")
+        check_choice("protocol.name", self.name, PROTOCOLS)
         for key, allowed in PROTOCOL_CHOICES.items():
-            if getattr(self, key) not in allowed:
-                raise ValueError(f"protocol.{key}: must be one of {allowed}, "
-                                 f"got {getattr(self, key)!r}")
+            check_choice(f"protocol.{key}", getattr(self, key), allowed)
 
     @classmethod
     def from_dict(cls, values) -> ProtocolSpec:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from cdr.augment import (
+from cdr.classes import MAJORITY_CLASS
+from cdr.method.augment import (
     AugmentParams,
     adjust_brightness,
     adjust_contrast,
@@ -23,7 +24,6 @@ from cdr.augment import (
     draw_augment_params,
     gaussian_blur,
 )
-from cdr.classes import MAJORITY_CLASS
 
 OPS = {
     "brightness": adjust_brightness,

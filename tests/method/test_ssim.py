@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from cdr.ssim import md2_dissimilarity, pairwise_scores, ssim_wang
+from cdr.method.ssim import md2_dissimilarity, pairwise_scores, ssim_wang
 
 
 def monodepth2_ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from cdr.losses import effective_number_weights, sigma_metres, weighted_mse, wkld
+from cdr.method.losses import effective_number_weights, sigma_metres, weighted_mse, wkld
 from cdr.models.decoders import BaseDecoder, DecoderError, DummyDecoder
 
 t = torch.tensor

@@ -30,8 +30,8 @@ import numpy as np
 
 from cdr.classes import MAJORITY_CLASS, NUM_CLASSES
 from cdr.errors import check_choice
-from cdr.near_miss import NEAR_MISS_KN, NEAR_MISS_STRATEGIES
-from cdr.protocol import PROTOCOL_CHOICES
+from cdr.method.near_miss import NEAR_MISS_KN, NEAR_MISS_STRATEGIES
+from cdr.method.protocol import PROTOCOL_CHOICES
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ Per class MAE with counts (a class absent from the data is absent from the resul
 mean of the per-class MAEs of the present classes; MAE per distance bin [0,10) … [60,70)
 (the authors' bins) and [70, 80]; AbsRel and RMSE. The Monodepth2 baseline gets the same on
 the objects that have a baseline value, with CDR on those same objects beside it; the pinhole
-priors (cdr.prior: training-split and KITTI heights) get the same on the same objects as CDR.
+priors (cdr.method.prior: training-split and KITTI heights) get the same on the same objects as CDR.
 For WKLD,
 σ in metres, the share of objects within 1σ and 2σ, and the Gaussian NLL."""
 
@@ -18,7 +18,7 @@ import torch
 from torchmetrics import Metric
 
 from cdr.classes import CLASS_NAMES, NUM_CLASSES
-from cdr.prior import PRIOR_NAMES
+from cdr.method.prior import PRIOR_NAMES
 
 #: (lo, hi) in metres; the last bin is closed: [70, 80]
 BINS: tuple[tuple[int, int], ...] = tuple((lo, lo + 10) for lo in range(0, 80, 10))
