@@ -22,7 +22,7 @@ RANKS = [
 ]
 #: the one module outside cdr.experiment allowed to use Hydra: the simulator's CLI composes a
 #: data preset with Hydra's compose API (no experiment code)
-HYDRA_OUTSIDE_EXPERIMENT = {"cdr.synthetic.__main__", "cdr.bench.fast_path"}
+HYDRA_OUTSIDE_EXPERIMENT = {"cdr.synthetic.presets", "cdr.bench.fast_path"}
 
 
 def _module_name(path) -> str:

@@ -34,7 +34,10 @@ from cdr import PROJECT_ROOT
 _GENERATE = """
 import json, sys, time
 from omegaconf import OmegaConf
-from cdr.synthetic.__main__ import load_data_preset
+try:
+    from cdr.synthetic.presets import load_data_preset
+except ModuleNotFoundError:  # an older checkout: the loader lived in the command line
+    from cdr.synthetic.__main__ import load_data_preset
 from cdr.synthetic.dataset import ensure_dataset
 preset, frames, workers, root = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 params = load_data_preset(preset).synthetic
