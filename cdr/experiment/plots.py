@@ -9,9 +9,7 @@ what a reader sees rather than on the PNG."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
-import cv2
 import matplotlib
 
 matplotlib.use("Agg")
@@ -134,30 +132,3 @@ def curve_plot(points: list[CurvePoint], title: str, baseline: Series | None = N
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig, drawn
-
-
-#: what a sweep folder's thumbnail shows, first match wins: a learning-curve sweep also has
-#: the per-class and per-bin figures, but its point is the curve
-SWEEP_FIGURES = (("learning_curve.png",), ("classwise.png", "distancewise.png"))
-
-
-def sweep_thumbnail(folder: Path, width: int = 1500) -> np.ndarray | None:
-    """A sweep folder's figures side by side, scaled down to at most `width` px (for the
-    docs: docs/figures/, shown in docs/results.md): uint8 BGR image, or None when the folder has no figures."""
-    for names in SWEEP_FIGURES:
-        paths = [folder / name for name in names]
-        if all(p.is_file() for p in paths):
-            break
-    else:
-        return None
-    images = []
-    for path in paths:
-        image = cv2.imread(str(path))
-        if image is None:
-            raise ValueError(f"{path}: not a readable PNG")
-        images.append(image)
-    height = max(image.shape[0] for image in images)
-    image = np.hstack([np.pad(i, ((0, height - i.shape[0]), (0, 0), (0, 0)),
-                              constant_values=255) for i in images])
-    scale = min(1.0, width / image.shape[1])
-    return cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from cdr.experiment.plots import Series, bar_plot
-from cdr.experiment.sweep import BIN_NAMES, collect, main
+from cdr.experiment.sweep import BIN_NAMES, collect
+from cdr.experiment.sweep.__main__ import main
 
 CAR, BIN = "car", BIN_NAMES[1]
 
