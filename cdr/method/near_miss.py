@@ -65,16 +65,6 @@ def near_miss_table(car_crops, minority_crops, flavour: str, *, kn: int = NEAR_M
     return torch.stack([nearest, farthest], 1).cpu().numpy()
 
 
-def near_miss_scores(car_crops, minority_crops, variant: str, flavour: str, *,
-                     kn: int = NEAR_MISS_KN, car_chunk: int | None = None,
-                     minority_chunk: int | None = None, device: torch.device | str = "cpu",
-                     progress: bool = True) -> np.ndarray:
-    """The (M,) scores of one variant ("nm1" | "nm2"); see `near_miss_table`."""
-    return near_miss_table(car_crops, minority_crops, flavour, kn=kn, car_chunk=car_chunk,
-                           minority_chunk=minority_chunk, device=device,
-                           progress=progress)[:, variant_column(variant)]
-
-
 def _content_hash(array: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()[:16]
 

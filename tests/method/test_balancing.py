@@ -7,10 +7,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from cdr.method import balancing, near_miss
 from cdr.classes import MAJORITY_CLASS, NUM_CLASSES
+from cdr.method import balancing, near_miss
 from cdr.method.balancing import balance_pool, split_authors, split_clean
-from cdr.method.near_miss import NearMissScorer, near_miss_scores
+from cdr.method.near_miss import NearMissScorer
 from cdr.method.ssim import ssim_wang
 
 CAR = MAJORITY_CLASS
@@ -346,8 +346,8 @@ def test_near_miss_kn_is_capped_by_the_minority_count():
     crops, cls = near_miss_pool(n_cars=5, n_minority=4)
     cars, minority = np.flatnonzero(cls == CAR), np.flatnonzero(cls != CAR)
     # with 4 minority crops, KN = 4: NM1 and NM2 average the same four values
-    nm1 = near_miss_scores(crops[cars], crops[minority], "nm1", "clean", progress=False)
-    nm2 = near_miss_scores(crops[cars], crops[minority], "nm2", "clean", progress=False)
+    scorer = NearMissScorer(crops, "clean", progress=False)
+    nm1, nm2 = scorer(cars, minority, "nm1"), scorer(cars, minority, "nm2")
     np.testing.assert_allclose(nm1, nm2, rtol=1e-6)
     unit = torch.as_tensor(crops).float() / 255
     by_hand = [np.mean([float(ssim_wang(unit[c][None], unit[m][None])) for m in minority])
