@@ -35,6 +35,14 @@ class Series:
     n_runs: int = 1
 
 
+def _average(value: tuple[float, float], series: Series, baseline: Series | None) -> str:
+    """An average MAE of the corner text: mean ± spread over the runs. The baseline is one
+    set of numbers and a series of one run has no spread (its legend says n=1): the mean
+    alone; the prior's heights are fitted per run (seed), so it has one."""
+    spread = series is not baseline and series.n_runs > 1
+    return f"{value[0]:.2f}" + (f" ± {value[1]:.2f}" if spread else "")
+
+
 def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: str,
              baseline: Series | None = None, prior: Series | None = None):
     """Grouped bars: one group per category, one bar per series (+ the baseline and the prior,
@@ -67,11 +75,8 @@ def bar_plot(series: list[Series], categories: list[str], title: str, xlabel: st
     ax.set_ylabel("MAE (m)")
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
-    # the baseline is one set of numbers; the prior's heights are fitted per run (seed)
-    lines = [f"{s.name}: weighted {s.weighted[0]:.2f}"
-             + (f" ± {s.weighted[1]:.2f}" if s is not baseline else "")
-             + f", unweighted {s.unweighted[0]:.2f}"
-             + (f" ± {s.unweighted[1]:.2f}" if s is not baseline else "") for s in everything]
+    lines = [f"{s.name}: weighted {_average(s.weighted, s, baseline)}, "
+             f"unweighted {_average(s.unweighted, s, baseline)}" for s in everything]
     ax.text(0.01, 0.99, "\n".join(lines), transform=ax.transAxes, va="top", ha="left",
             fontsize=8, family="monospace",
             bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8})

@@ -92,6 +92,18 @@ def test_bars_of_a_swept_setting_name_their_runs():
     assert labels == ["loss=mse (n=5)", "pinhole prior"]
 
 
+def test_the_corner_text_gives_a_spread_only_over_several_runs():
+    # a series of one run has no spread to give, nor has the baseline (one set of numbers)
+    five = Series("loss=mse", {CAR: 4.0}, {CAR: 0.1}, (4.0, 0.1), (5.0, 0.2), n_runs=5)
+    one = Series("loss=wkld", {CAR: 4.5}, {CAR: 0.0}, (4.5, 0.0), (5.5, 0.0), n_runs=1)
+    baseline = Series("Monodepth2", {CAR: 3.0}, {CAR: 0.0}, (3.0, 0.0), (3.5, 0.0))
+    fig, _ = bar_plot([five, one], [CAR], "t", "class", baseline=baseline)
+    corner = fig.axes[0].texts[0].get_text().splitlines()
+    assert corner == ["loss=mse: weighted 4.00 ± 0.10, unweighted 5.00 ± 0.20",
+                      "loss=wkld: weighted 4.50, unweighted 5.50",
+                      "Monodepth2: weighted 3.00, unweighted 3.50"]
+
+
 def test_thumbnails_put_a_sweeps_figures_side_by_side_scaled_down(tmp_path):
     root, out = tmp_path / "sweeps", tmp_path / "figures"
     bars = root / "fig3b-clean"
