@@ -7,12 +7,12 @@
 import hydra
 from omegaconf import DictConfig
 
-from cdr.experiment.entry import cli, one_line  # (registers the config resolvers)
+from cdr.experiment.entry import cli, one_line
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    from cdr.experiment.run import evaluate
+    from cdr.experiment.evaluate import evaluate
 
     with one_line():
         evaluate(cfg)

@@ -10,20 +10,22 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from cdr.experiment.config import check_job_overrides
+from cdr.experiment.checks import check_job_overrides
 from cdr.experiment.entry import cli, one_line
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="predict")
 def main(cfg: DictConfig) -> None:
-    from cdr.experiment.predict import predict_from_config, prediction_failure
+    from cdr.experiment.predict import predict, prediction_failure
+    from cdr.experiment.specs import PredictSpec
 
     with one_line():
         check_job_overrides(cfg)
-        summary = predict_from_config(cfg)
+        spec = PredictSpec.from_config(cfg)
+        summary = predict(spec)
     print(f"{summary['written']} of {summary['images']} frames, {summary['objects']} objects, "
           f"{len(summary['problems'])} problems: {summary['out']}")
-    failure = prediction_failure(summary, bool(cfg.strict))
+    failure = prediction_failure(summary, spec.strict)
     if failure:
         print(f"error: {failure}", file=sys.stderr)
         sys.exit(1)

@@ -9,17 +9,18 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from cdr.experiment.config import check_job_overrides
+from cdr.experiment.checks import check_job_overrides
 from cdr.experiment.entry import cli, one_line
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="prepare")
 def main(cfg: DictConfig) -> None:
     from cdr.experiment.run import prepare_data
+    from cdr.experiment.specs import DataSettings
 
     with one_line():
         check_job_overrides(cfg)
-        prepared = prepare_data(cfg)
+        prepared = prepare_data(DataSettings.from_config(cfg))
     print(f"object table: {prepared.table_path}\ncrops: {prepared.crops_dir}")
 
 

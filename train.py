@@ -9,7 +9,7 @@
 import hydra
 from omegaconf import DictConfig
 
-from cdr.experiment.entry import cli, one_line  # (registers the config resolvers)
+from cdr.experiment.entry import cli, one_line
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")

@@ -83,7 +83,9 @@ def compose(config_name: str, overrides: list[str], tmp_path: Path, cache_dir: P
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
-    import cdr.experiment.config  # noqa: F401  (resolvers)
+    from cdr.experiment.resolvers import register_resolvers
+
+    register_resolvers()
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = hydra_compose(config_name, overrides=[
@@ -100,9 +102,10 @@ def compose(config_name: str, overrides: list[str], tmp_path: Path, cache_dir: P
 def synthetic_tiny(tmp_path_factory, test_cache):
     """The synthetic_tiny preset, generated and prepared ([authors] crops): (cfg, Prepared)."""
     from cdr.experiment.run import prepare_data
+    from cdr.experiment.specs import DataSettings
 
     cfg = compose("train", ["data=synthetic_tiny"], tmp_path_factory.mktemp("tiny"), test_cache)
-    return cfg, prepare_data(cfg)
+    return cfg, prepare_data(DataSettings.from_config(cfg))
 
 
 def RunIf(*, cuda: bool = False):  # noqa: N802  (a marker factory, used as @RunIf(...))

@@ -19,7 +19,7 @@ from cdr.data.crops import CropSpec
 from cdr.data.kitti_object import list_frame_ids, split_root
 from cdr.data.prepare import DataSpec, prepare
 from cdr.data.readers import read_image_rgb
-from cdr.synthetic.__main__ import load_data_preset
+from cdr.synthetic.presets import load_data_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_KITTI = ROOT.parent / "shared" / "data" / "kitti" / "object"

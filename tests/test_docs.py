@@ -272,7 +272,9 @@ def compose_overrides(config: str, overrides: list[str], tmp: Path) -> None:
     from hydra import compose
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    import cdr.experiment.config  # noqa: F401  (resolvers)
+    from cdr.experiment.resolvers import register_resolvers
+
+    register_resolvers()
 
     parser = OverridesParser.create()
     plain = []

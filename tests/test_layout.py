@@ -20,8 +20,9 @@ RANKS = [
     {"cdr.experiment"},
     {"cdr.bench"},
 ]
-#: the one module outside cdr.experiment allowed to use Hydra: the simulator's CLI composes a
-#: data preset with Hydra's compose API (no experiment code)
+#: the modules outside cdr.experiment allowed to use Hydra: the simulator's preset loader
+#: composes a data preset with Hydra's compose API (no experiment code), and the fast-path
+#: benchmark runs jobs
 HYDRA_OUTSIDE_EXPERIMENT = {"cdr.synthetic.presets", "cdr.bench.fast_path"}
 
 
@@ -89,3 +90,21 @@ def test_no_import_cycle():
     for module in graph:
         if module not in state:
             visit(module, [module])
+
+
+#: the size a module or a function may reach before it holds more than one concern
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 450, 80
+
+
+def test_modules_and_functions_stay_small():
+    too_long = []
+    for module, path in _modules().items():
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            too_long.append(f"{module}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    too_long.append(f"{module}.{node.name}: {lines} lines")
+    assert too_long == []

@@ -15,6 +15,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from cdr.experiment.resolvers import register_resolvers
 from cdr.experiment.sweep import collect
 
 log = logging.getLogger(__name__)
@@ -23,8 +24,17 @@ log = logging.getLogger(__name__)
 DATA_KEYS = ("data", "paths")
 
 
+class ProjectCallback(Callback):
+    """A launcher that runs the jobs in other processes (joblib, SLURM) sends them Hydra's
+    callbacks, pickled, before it resolves their configs there: unpickling registers the
+    config resolvers in that process (the entry points register them in their own)."""
 
-class PrepareBeforeFanOut(Callback):
+    def __setstate__(self, state: dict) -> None:
+        register_resolvers()
+        self.__dict__.update(state)
+
+
+class PrepareBeforeFanOut(ProjectCallback):
     """At the start of a multirun: create the log folder (the Optuna study's SQLite file lives
     there) and build the base config's caches: generated synthetic data, the object table,
     the crops and, with `fast_path`, the feature store. Crops of a swept crop setting are
@@ -47,7 +57,7 @@ class PrepareBeforeFanOut(Callback):
                         " ".join(str(err).split()))
 
 
-class SweepCallback(Callback):
+class SweepCallback(ProjectCallback):
     """At the end of a multirun: figures and table; failed jobs listed, exit code 1."""
 
     def on_multirun_end(self, config, **kwargs) -> None:

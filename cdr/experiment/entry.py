@@ -12,8 +12,8 @@ from contextlib import contextmanager
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
-import cdr.experiment.config  # noqa: F401  (registers the config resolvers)
 from cdr.errors import fail, one_line_errors
+from cdr.experiment.resolvers import register_resolvers
 
 #: lines of Hydra's messages that say nothing about this error, or advise what the project
 #: refuses (`+key` for a key no code reads)
@@ -62,9 +62,11 @@ def one_line():
 
 
 def cli(hydra_main: Callable) -> None:
-    """Run a `@hydra.main` function: Hydra raises its composition errors (HYDRA_FULL_ERROR)
-    instead of printing its own several lines, and they are one line (`one_line`)."""
+    """Run a `@hydra.main` function: the config resolvers registered first, Hydra raises its
+    composition errors (HYDRA_FULL_ERROR) instead of printing its own several lines, and they
+    are one line (`one_line`)."""
     global _traceback_asked
+    register_resolvers()
     _traceback_asked = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
     with one_line():

@@ -53,9 +53,8 @@ from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_resized, resize_frames
 from cdr.data.readers import projection_matrix, read_key_value_file
 from cdr.errors import DataError
 from cdr.method.losses import sigma_metres
+from cdr.models.checkpoint import load_net, resolve_checkpoint
 from cdr.models.decoders import KITTI_NORMALISED_FOCAL
-from cdr.training.checkpoints import resolve_checkpoint
-from cdr.training.module import load_module, read_checkpoint
 
 log = logging.getLogger("cdr.predict")
 
@@ -185,24 +184,24 @@ class Predictor:
     """A trained CDR model ready for frames of any size. `Predictor.load(path)` needs the
     checkpoint only (no training config)."""
 
-    def __init__(self, module, device: str | torch.device = "cpu",
+    def __init__(self, net: nn.Module, with_sigma: bool, device: str | torch.device = "cpu",
                  train_focal: tuple[float, float] = KITTI_NORMALISED_FOCAL, source: str = ""):
         self.device = torch.device(device)
-        self.module = module.to(self.device).eval()
-        self.net = self.module.net
-        self.with_sigma = bool(module.with_sigma)
+        self.net = net.to(self.device).eval()
+        #: σ is meaningful for a model trained with WKLD only
+        self.with_sigma = bool(with_sigma)
         self.train_focal = (float(train_focal[0]), float(train_focal[1]))
         self.source = source
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> Predictor:
         ckpt = resolve_checkpoint(path)
-        module = load_module(ckpt, map_location=device)
-        meta = read_checkpoint(ckpt).get("cdr", {})
-        camera = meta.get("camera") or {}
+        net, checkpoint = load_net(ckpt)
+        camera = checkpoint.get("cdr", {}).get("camera") or {}
         focal = (camera.get("fx_norm", KITTI_NORMALISED_FOCAL[0]),
                  camera.get("fy_norm", KITTI_NORMALISED_FOCAL[1]))
-        return cls(module, device, focal, str(ckpt))
+        loss = (checkpoint.get("hyper_parameters") or {}).get("loss", "wkld")
+        return cls(net, loss == "wkld", device, focal, str(ckpt))
 
     @property
     def crop(self) -> CropSpec:

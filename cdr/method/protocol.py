@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from cdr.data.crops import BOX_NORMS, CENTRES, PADDING_MODES
+from cdr.data.crops import BOX_NORMS, CENTRES, PADDING_MODES, CropSpec
 from cdr.errors import check_choice
 from cdr.models.backbone import TRAIN_MODES
 from cdr.models.decoders import FOCAL_MODES
@@ -22,7 +22,10 @@ PROTOCOL_CHOICES = {"padding": PADDING_MODES, "box_norm": BOX_NORMS, "centre": C
 
 @dataclass(frozen=True)
 class ProtocolSpec:
-    """The switches where the two protocols differ (conf/protocol/*.yaml)."""
+    """The switches where the two protocols differ (conf/protocol/*.yaml), and where each is
+    read: `padding`, `box_norm`, `centre` by the crop (`crop()`), `train_mode` by the backbone
+    (`backbone()`), `normalize` and `focal` by the model (cdr.experiment.specs.ModuleSpec),
+    `split`, `oversample`, `near_miss`, `weight_counts` by the DataModule's balancing."""
     name: str = "authors"
     padding: str = "authors"
     box_norm: str = "nominal"
@@ -44,3 +47,17 @@ class ProtocolSpec:
     def from_dict(cls, values) -> ProtocolSpec:
         """From a mapping holding (at least) every switch, e.g. the `protocol` config node."""
         return cls(**{f.name: values[f.name] for f in fields(cls)})
+
+    def crop(self, cfactor: float, rfactor: float, filter: str) -> CropSpec:
+        """The crop settings under this protocol: its padding, box normalisation and centre
+        arithmetic beside the crop factor, the working-size factor and the resize filter."""
+        return CropSpec(cfactor=cfactor, rfactor=rfactor, filter=filter, padding=self.padding,
+                        box_norm=self.box_norm, centre=self.centre)
+
+    def backbone(self, settings: dict) -> dict:
+        """`build_backbone`'s keyword arguments (conf/backbone/) under this protocol: its
+        `train_mode` for a frozen backbone in training."""
+        if "train_mode" in settings:
+            raise ValueError("backbone.train_mode: set by the protocol (protocol.train_mode), "
+                             "not by the backbone")
+        return {**settings, "train_mode": self.train_mode}

@@ -33,7 +33,7 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 #: EfficientNet-Lite's features by default: the pooled outputs of stages 5 and 6 (112 + 192
 #: channels for Lite0) beside the 1280-d head (1584-d); at 58-116 px crops the head's map is
-#: 2x2-4x4 and the earlier stages carry what it loses (issue 17's measurements)
+#: 2x2-4x4 and the earlier stages carry what it loses
 LITE_DEFAULT_TAPS = ("stage5", "stage6", "head")
 #: resampling of crops to `input_size` (antialiasing matters only when shrinking)
 RESIZE_MODE = "bilinear"

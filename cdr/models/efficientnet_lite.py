@@ -39,11 +39,6 @@ HEAD_CHANNELS = 1280
 CHANNEL_DIVISOR = 8
 
 
-def normalize_input(x: Tensor) -> Tensor:
-    """[0, 1] RGB pixels -> the network's input range, (255·x − 127) / 128 (about [−1, 1])."""
-    return (x - INPUT_MEAN) / INPUT_STD
-
-
 @dataclass(frozen=True)
 class StageArgs:
     """One stage of MBConv blocks, before scaling (TF's block string

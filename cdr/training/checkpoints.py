@@ -1,25 +1,15 @@
-"""Checkpoint files: written atomically, and a run folder resolved to the checkpoint its test
-results come from."""
+"""Checkpoint files written atomically (reading them back: cdr.models.checkpoint)."""
 
 from __future__ import annotations
 
 import errno
-import json
-import logging
 import os
 import shutil
-from pathlib import Path
 
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from cdr.errors import DataError
-from cdr.io import atomic_path, file_hash
-
-log = logging.getLogger(__name__)
-
-#: the run folder's test results; its "run" entry names the checkpoint they come from
-RUN_METRICS = "metrics.json"
+from cdr.io import atomic_path
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -39,47 +29,3 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                 if shutil.disk_usage(tmp.parent).free > 1 << 26:
                     raise
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
-
-
-def checkpoint_record(path: str | os.PathLike) -> dict:
-    """What metrics.json and run.json record of the checkpoint a test used."""
-    return {"checkpoint": str(path), "checkpoint_sha256": file_hash(path, length=64)}
-
-
-def tested_checkpoint(folder: Path) -> Path | None:
-    """The checkpoint a run folder's metrics.json was computed from (where the folder was
-    moved, found under its own checkpoints/ by name), or None without a record."""
-    try:
-        run = json.loads((folder / RUN_METRICS).read_text(encoding="utf-8"))["run"]
-        recorded = Path(run["checkpoint"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    for path in (recorded, folder / "checkpoints" / recorded.name):
-        if path.is_file():
-            if run.get("checkpoint_sha256") not in (None, file_hash(path, length=64)):
-                log.warning("%s changed after %s was computed from it (the run was resumed "
-                            "or is training again)", path, folder / RUN_METRICS)
-            return path
-    raise DataError(folder / RUN_METRICS, f"names {recorded}, which is missing",
-                    "missing_checkpoint")
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint file, or a run folder's: the one its metrics.json was computed from,
-    else checkpoints/best.ckpt, else last.ckpt (a run not yet tested). Says which it took."""
-    path = Path(path)
-    if path.is_dir():
-        tested = tested_checkpoint(path)
-        found = [tested] if tested else [path / "checkpoints" / name for name in
-                                         ("best.ckpt", "last.ckpt")
-                                         if (path / "checkpoints" / name).is_file()]
-        if not found:
-            raise DataError(path, "run folder has no checkpoints/best.ckpt or last.ckpt",
-                            "missing_checkpoint")
-        log.info("run folder %s: checkpoint %s (%s)", path, found[0],
-                 f"the one its {RUN_METRICS} was computed from" if tested
-                 else f"no {RUN_METRICS} yet")
-        return found[0]
-    if not path.is_file():
-        raise DataError(path, "checkpoint file is missing", "missing_checkpoint")
-    return path

@@ -3,30 +3,29 @@
 from __future__ import annotations
 
 import os
-import pickle
-import zipfile
 from collections.abc import Sequence
 
 import lightning as L
 import torch
 
 from cdr.classes import NUM_CLASSES, class_table
-from cdr.data.crops import CropSpec
-from cdr.errors import DataError, UserError, load_failure
+from cdr.errors import DataError, load_failure
 from cdr.method.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
 from cdr.method.metrics import DistanceMetrics, metrics_from_rows, scalars
 from cdr.method.prior import kitti_heights, prior_distance
-from cdr.models.backbone import WeightsError, build_backbone
-from cdr.models.cdr import DEFAULT_WIDTHS, CDRNet
+from cdr.models.backbone import WeightsError
+from cdr.models.cdr import DEFAULT_WIDTHS
+from cdr.models.checkpoint import (
+    BACKBONE_PREFIX,
+    UNREADABLE,
+    BackboneMismatch,
+    attach_backbone,
+    build_net,
+    read_checkpoint,
+    resolve_checkpoint,
+)
 from cdr.seeds import derived_seed
 from cdr.training.batch import Batch
-from cdr.training.checkpoints import resolve_checkpoint
-
-BACKBONE_PREFIX = "net.backbone."
-
-
-class BackboneMismatch(UserError, RuntimeError):
-    """A checkpoint saved without its backbone met a backbone with other weights."""
 
 
 class CDRModule(L.LightningModule):
@@ -68,12 +67,7 @@ class CDRModule(L.LightningModule):
             raise ValueError(f"prior_heights: need {NUM_CLASSES} values, got "
                              f"{len(prior_heights)}")
         self.save_hyperparameters(logger=False)
-        # the backbone owns its input normalisation: `normalize` (the protocol's) asks a
-        # ConvNeXt for ImageNet's; an EfficientNet-Lite always takes TF-Lite's
-        self.net = CDRNet(build_backbone(**dict(backbone), normalize=normalize),
-                          decoder=decoder, widths=widths, crop=CropSpec.from_dict(crop),
-                          channels_last=channels_last, focal=focal, box_inputs=box_inputs,
-                          image_features=image_features)
+        self.net = build_net(self.hparams)
         self.register_buffer("class_weights", torch.tensor(list(class_weights),
                                                            dtype=torch.float32))
         self.loss_fn = LOSS_FUNCTIONS[loss]
@@ -202,17 +196,7 @@ class CDRModule(L.LightningModule):
                 del checkpoint["state_dict"][key]
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        info = checkpoint.get("cdr", {}).get("backbone", {})
-        if info.get("saved", True):
-            return
-        backbone = self.net.backbone
-        if backbone.weights_hash != info["weights_hash"]:
-            raise BackboneMismatch(
-                f"checkpoint was trained on backbone weights {info['weights_hash']} "
-                f"({info['source']}), but the backbone built here has {backbone.weights_hash} "
-                f"({backbone.source}); pass the same weights")
-        for key, value in backbone.state_dict().items():
-            checkpoint["state_dict"][BACKBONE_PREFIX + key] = value
+        attach_backbone(checkpoint, self.net.backbone)
 
 
 def _share_mean(loss: torch.Tensor, n: int) -> torch.Tensor:
@@ -221,37 +205,6 @@ def _share_mean(loss: torch.Tensor, n: int) -> torch.Tensor:
     weighs nothing (batch size 0, gradient weight 0) and still runs the backward pass and the
     collectives every process must join."""
     return loss if n else loss.nan_to_num()
-
-
-#: what torch.load and Lightning raise for a file that is not a (whole) checkpoint
-_UNREADABLE = (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError,
-               OSError, AttributeError)
-
-
-def read_checkpoint(path: str | os.PathLike) -> dict:
-    """A checkpoint file's content (tensors memory-mapped); a truncated or foreign file is a
-    DataError naming it."""
-    try:
-        content = torch.load(path, map_location="cpu", mmap=True, weights_only=True)
-    except _UNREADABLE:
-        try:  # read without mmap, whose own errors ("Invalid argument") say less
-            content = torch.load(path, map_location="cpu", weights_only=True)
-        except _UNREADABLE as err:
-            if _is_cut_archive(path):
-                raise DataError(path, f"a truncated or damaged checkpoint ({os.path.getsize(path)} "
-                                "bytes, its zip archive has no end record)",
-                                "bad_checkpoint") from None
-            raise DataError(path, f"not a CDR checkpoint ({load_failure(err)})",
-                            "bad_checkpoint") from None
-    if not isinstance(content, dict) or "state_dict" not in content:
-        raise DataError(path, "not a CDR checkpoint (no state_dict)", "bad_checkpoint")
-    return content
-
-
-def _is_cut_archive(path: str | os.PathLike) -> bool:
-    """A file that starts as a zip archive (torch.save's format) but is no whole one."""
-    with open(path, "rb") as f:
-        return f.read(4) == b"PK\x03\x04" and not zipfile.is_zipfile(path)
 
 
 def load_module(path: str | os.PathLike, map_location="cpu") -> CDRModule:
@@ -264,6 +217,6 @@ def load_module(path: str | os.PathLike, map_location="cpu") -> CDRModule:
     except (WeightsError, BackboneMismatch) as err:
         # a checkpoint that stores its frozen backbone by identity rebuilds it here
         raise DataError(ckpt, f"backbone: {err}", "bad_backbone") from None
-    except _UNREADABLE as err:
+    except UNREADABLE as err:
         raise DataError(ckpt, f"not a CDR checkpoint ({load_failure(err)})",
                         "bad_checkpoint") from None

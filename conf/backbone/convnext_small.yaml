@@ -16,8 +16,7 @@ pretrained: true
 weights: null
 # no gradient to the backbone
 freeze: true
-# frozen backbone in training: authors = train mode (stochastic depth on), eval = always eval mode; unfrozen: ignored
-train_mode: ${protocol.train_mode}
+# (a frozen backbone's mode in training, train or eval: protocol.train_mode)
 # crops resized to this side (antialiased bilinear) before the backbone; null: the crop side (the paper)
 input_size: null
 # which stages' pooled features are concatenated: null for a ConvNeXt (only its pooled output)

@@ -14,10 +14,9 @@ pretrained: true
 weights: null
 # no gradient to the backbone (its batch-norm statistics stay frozen too)
 freeze: true
-# frozen backbone in training: authors = train mode (stochastic depth on), eval = always eval mode; unfrozen: ignored
-train_mode: ${protocol.train_mode}
+# (a frozen backbone's mode in training, train or eval: protocol.train_mode)
 # crops resized to this side (antialiased bilinear) before the backbone; null: the crop side.
-# At the native 58 px the head's map is 2x2; 116 px measured better (issue 17)
+# At the native 58 px the head's map is 2x2; 116 px gave a lower validation MAE on the demo data
 input_size: null
 # pooled outputs concatenated: any of stem, stage1 ... stage7, head. Stages 5 and 6 (112 + 192
 # channels for Lite0) beside the 1280-d head: 1584-d features

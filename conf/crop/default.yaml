@@ -4,7 +4,5 @@ cfactor: ${cfactor}
 rfactor: 2.0
 # bicubic_aa: bicubic with antialiasing (PIL's resize default, the authors' filter); or bilinear_aa
 filter: bicubic_aa
-padding: ${protocol.padding}
-box_norm: ${protocol.box_norm}
-# exact (integer) or float32 (the authors' arithmetic) box centre
-centre: ${protocol.centre}
+# The protocol's switches of the crop (padding, box normalisation, centre arithmetic) come
+# from protocol= (cdr.method.protocol.ProtocolSpec.crop).

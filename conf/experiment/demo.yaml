@@ -17,6 +17,7 @@ fast_path: true
 backbone:
   input_size: 116
   taps: [stage5, stage6, head]
+protocol:
   # deterministic frozen features (authors' train-mode backbone would store one stochastic-
   # depth draw per sample and serve it every epoch)
   train_mode: eval

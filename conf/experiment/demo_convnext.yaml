@@ -1,7 +1,7 @@
 # @package _global_
 # The from-scratch demo: the synthetic demo data set (generated on first use), a small ConvNeXt
 # trained end to end from scratch with the CDR head, a few minutes on a 2-core CPU; it does
-# not beat the pinhole prior (issue 17). Everything else is the paper's (protocol=authors, rnd,
+# not beat the pinhole prior. Everything else is the paper's (protocol=authors, rnd,
 # WKLD, base decoder, β 0.99). `make train` runs experiment=demo (pretrained EfficientNet-Lite0).
 defaults:
   - override /data: synthetic_demo

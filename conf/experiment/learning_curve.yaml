@@ -1,5 +1,5 @@
 # @package _global_
-# The learning curve (issue 20): weighted and unweighted MAE against the number of training
+# The learning curve: weighted and unweighted MAE against the number of training
 # objects, 3 seeds per size, the pinhole prior and the Monodepth2-like baseline as flat lines
 # (learning_curve.png and learning_curve.md in the sweep folder). Each size trains on whole
 # frames of the clean train split (sampling.train_objects; smaller sets lie inside larger ones,

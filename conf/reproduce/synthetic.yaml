@@ -23,5 +23,7 @@ fast_path: true
 backbone:
   input_size: 116
   taps: [stage5, stage6, head]
-  # deterministic frozen features, one store for every repeat (as the demo)
+protocol:
+  # deterministic frozen features, one store for every repeat (as the demo), under
+  # PROTOCOL=authors too
   train_mode: eval

@@ -10,7 +10,7 @@ import sys
 import pytest
 from conftest import ROOT, compose
 
-from cdr.experiment.config import RunSpec
+from cdr.experiment.specs import RunSpec
 
 CONF = ROOT / "conf"
 #: groups Hydra itself owns (hydra/, composed by the entry points) or that are the user's
@@ -46,8 +46,8 @@ def test_every_option_of_every_group_composes(group, option, tmp_path, test_cach
     if group in ("sampling", "protocol", "loss", "decoder", "backbone", "data"):
         # the option is the one in force (its name is what the group selects)
         chosen = {"sampling": spec.sampling.strategy, "protocol": spec.protocol.name,
-                  "loss": spec.module["loss"], "decoder": spec.module["decoder"],
-                  "backbone": spec.module["backbone"]["name"],
+                  "loss": spec.module.loss, "decoder": spec.module.decoder,
+                  "backbone": spec.module.backbone["name"],
                   "data": spec.prepare.data.name}[group]
         assert chosen == option
 

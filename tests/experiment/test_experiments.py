@@ -216,7 +216,7 @@ def test_eval_tests_a_checkpoint_on_real_frames(tmp_path, test_cache, kitti_obje
 
 def test_eval_names_the_ckpt_key_for_a_missing_checkpoint(tmp_path):
     from cdr.errors import ConfigError
-    from cdr.experiment.run import checkpoint_path
+    from cdr.experiment.evaluate import checkpoint_path
 
     (tmp_path / "run").mkdir()
     with pytest.raises(ConfigError, match=r"^ckpt: .*run: run folder has no checkpoints/best"):

@@ -1,5 +1,5 @@
-"""last.ckpt is written at every epoch end, whether or not the validation loss improved
-(issue 15, defect 7): a killed run resumes from its last epoch, not from its best one."""
+"""last.ckpt is written at every epoch end, whether or not the validation loss improved:
+a killed run resumes from its last epoch, not from its best one."""
 
 from __future__ import annotations
 

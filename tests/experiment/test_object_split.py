@@ -8,7 +8,8 @@ import json
 import numpy as np
 from conftest import compose
 
-from cdr.experiment.run import evaluate, run
+from cdr.experiment.evaluate import evaluate
+from cdr.experiment.run import run
 from cdr.training.datamodule import held_out_keys
 
 

@@ -1,5 +1,5 @@
 """Run folders: a job started in the same second as another gets a folder of its own, and a
-resumed run goes on in its own folder (cdr.experiment.config.run_dir, hydra.run.dir)."""
+resumed run goes on in its own folder (cdr.experiment.resolvers.run_dir, hydra.run.dir)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import sys
 
 from conftest import ROOT
 
-from cdr.experiment.config import run_dir
+from cdr.experiment.resolvers import run_dir
 
 
 def _run_dir_in_a_new_process(new) -> str:
     """hydra.run.dir as a freshly started job resolves it."""
-    code = f"from cdr.experiment.config import run_dir; print(run_dir(None, {str(new)!r}))"
+    code = f"from cdr.experiment.resolvers import run_dir; print(run_dir(None, {str(new)!r}))"
     return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, check=True).stdout.strip()
 

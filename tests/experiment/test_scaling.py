@@ -27,7 +27,9 @@ def compose_with_hydra(overrides: list[str], tmp_path: Path):
     from hydra import initialize_config_dir
     from hydra.core.hydra_config import HydraConfig
 
-    import cdr.experiment.config  # noqa: F401  (resolvers)
+    from cdr.experiment.resolvers import register_resolvers
+
+    register_resolvers()
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = hydra_compose("train", overrides=[

@@ -1,6 +1,5 @@
 """Errors a user can cause, through the entry points: one line `error: <what>: <problem>`,
-printed once, exit code 2, no traceback (issue 15, defects 4 and 6); and what the run folder
-keeps when it is resumed (defect 9)."""
+printed once, exit code 2, no traceback; and what the run folder keeps when it is resumed."""
 
 from __future__ import annotations
 
@@ -257,7 +256,8 @@ def test_every_setting_is_checked_before_any_work(override, line, tmp_path):
     from conftest import compose
 
     from cdr.errors import ConfigError
-    from cdr.experiment.config import RunSpec, check_added_keys
+    from cdr.experiment.checks import check_added_keys
+    from cdr.experiment.specs import RunSpec
 
     cfg = compose("train", [*TINY, override], tmp_path, tmp_path / "cache")
     with pytest.raises(ConfigError) as err:
@@ -269,7 +269,8 @@ def test_every_setting_is_checked_before_any_work(override, line, tmp_path):
 def test_a_trainer_argument_added_with_plus_is_taken(tmp_path):
     from conftest import compose
 
-    from cdr.experiment.config import RunSpec, check_added_keys
+    from cdr.experiment.checks import check_added_keys
+    from cdr.experiment.specs import RunSpec
 
     override = "+trainer.gradient_clip_val=1.0"
     cfg = compose("train", [*TINY, override], tmp_path, tmp_path / "cache")

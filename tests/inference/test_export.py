@@ -106,7 +106,8 @@ def test_onnx_export_or_a_clear_skip(trained_ckpt, tmp_path):
 def test_fixed_focal_lengths_hold_in_prediction_and_export(trained_ckpt, kitti_object_root):
     # the trained model as a protocol.focal=fixed ([authors]) checkpoint decodes with 0.58 and
     # 1.92 whatever the calibration: what the calib model gives for KITTI's 0.58·1242, 1.92·375
-    fixed = Predictor(CDRModule.load_from_checkpoint(trained_ckpt, focal="fixed"))
+    module = CDRModule.load_from_checkpoint(trained_ckpt, focal="fixed")
+    fixed = Predictor(module.net, module.with_sigma)
     calib = Predictor.load(trained_ckpt)
     image = read_image_rgb(kitti_object_root / "training" / "image_2" / "000001.png")
     assert image.shape == (375, 1242, 3)

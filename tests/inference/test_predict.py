@@ -21,7 +21,8 @@ from torch.utils.data import DataLoader
 from cdr.data.boxes import BoxDropped
 from cdr.data.readers import read_image_rgb
 from cdr.errors import ConfigError, DataError
-from cdr.experiment.predict import predict_from_config
+from cdr.experiment.predict import predict
+from cdr.experiment.specs import PredictSpec
 from cdr.inference.box_sources import BoxSource
 from cdr.inference.folder import predict_folder
 from cdr.inference.predictor import Predictor, working_grid
@@ -231,29 +232,29 @@ def test_predict_config_errors_name_the_key_or_file(tmp_path):
             "fy": None, "out": str(tmp_path / "out"), "draw": True, "device": "cpu",
             "threads": None}
     with pytest.raises(DataError, match="none.ckpt: checkpoint file is missing"):
-        predict_from_config(OmegaConf.create(base))
+        predict(PredictSpec.from_config(OmegaConf.create(base)))
     with pytest.raises(ConfigError, match="^fx: give fx"):
-        predict_from_config(OmegaConf.create({**base, "fx": None}))
+        predict(PredictSpec.from_config(OmegaConf.create({**base, "fx": None})))
     with pytest.raises(ConfigError, match="labels, boxes: give one box source"):
-        predict_from_config(OmegaConf.create({**base, "labels": "a", "boxes": "b"}))
+        predict(PredictSpec.from_config(OmegaConf.create({**base, "labels": "a", "boxes": "b"})))
     (tmp_path / "text.ckpt").write_text("not a checkpoint")
     with pytest.raises(DataError, match="text.ckpt: not a CDR checkpoint"):
         Predictor.load(tmp_path / "text.ckpt")
 
 
 def test_calib_and_fx_together_are_refused(tmp_path):
-    # issue 15: both were accepted silently (which one wins?)
+    # both were once accepted silently (which one wins?)
     cfg = {"ckpt": str(tmp_path / "none.ckpt"), "images": str(tmp_path), "detections": None,
            "labels": None, "boxes": None, "conf_threshold": 0.8, "calib": "calib.txt",
            "fx": 700.0, "fy": None, "out": str(tmp_path / "out"), "draw": True,
            "device": "cpu", "threads": None}
     with pytest.raises(ConfigError, match=r"^calib, fx: give one source of focal lengths"):
-        predict_from_config(OmegaConf.create(cfg))
+        predict(PredictSpec.from_config(OmegaConf.create(cfg)))
 
 
 def test_predict_exits_non_zero_when_nothing_is_written_and_strict_on_any_problem(
         trained_ckpt, kitti_object_root, tmp_path):
-    # issue 15: exit code 0 though no frame was written
+    # once, the exit code was 0 though no frame was written
     split = kitti_object_root / "training"
     images = tmp_path / "images"
     images.mkdir()

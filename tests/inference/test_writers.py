@@ -1,4 +1,4 @@
-"""predict's picture: labels of nearby boxes stay readable (issue 15, defect 10)."""
+"""predict's picture: labels of nearby boxes stay readable."""
 
 from __future__ import annotations
 

@@ -12,6 +12,7 @@ from conftest import ROOT
 from omegaconf import OmegaConf
 
 from cdr.io import stable_hash
+from cdr.method.protocol import ProtocolSpec
 from cdr.models import efficientnet_lite as lite
 from cdr.models.backbone import LITE_DEFAULT_TAPS, WeightsError, build_backbone
 from cdr.models.cdr import CDRNet
@@ -89,7 +90,7 @@ def test_a_run_refuses_bad_input_settings_at_start(override, message, tmp_path):
     from conftest import compose
 
     from cdr.errors import ConfigError
-    from cdr.experiment.config import RunSpec
+    from cdr.experiment.specs import RunSpec
 
     cfg = compose("train", [override], tmp_path, tmp_path / "cache")
     with pytest.raises(ConfigError, match=message):
@@ -155,7 +156,10 @@ def test_lite_configs_inherit_from_lite0_and_build(name):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"backbone={name}", "protocol=clean"])
     settings = OmegaConf.to_container(cfg.backbone, resolve=True)
-    assert settings["name"] == name and settings["train_mode"] == "eval"
+    # the protocol, not the backbone config, says whether a frozen backbone trains in eval mode
+    assert settings["name"] == name and "train_mode" not in settings
+    settings = ProtocolSpec.from_dict(cfg.protocol).backbone(settings)
+    assert settings["train_mode"] == "eval"
     assert settings["taps"] == list(LITE_DEFAULT_TAPS) and settings["input_size"] is None
     assert settings["pretrained"] and settings["freeze"]
     backbone = build_backbone(**settings | {"pretrained": False})

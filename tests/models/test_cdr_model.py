@@ -17,8 +17,9 @@ from cdr.data.prepare import DataSpec, prepare
 from cdr.data.readers import read_image_rgb
 from cdr.models.backbone import build_backbone
 from cdr.models.cdr import BOX_GEOMETRY, BOX_INPUTS, CDRNet, box_geometry
+from cdr.models.checkpoint import BackboneMismatch
 from cdr.training.batch import Batch, make_batch, meta_from_table
-from cdr.training.module import BackboneMismatch, CDRModule
+from cdr.training.module import CDRModule
 
 TINY = {"name": "tiny_test", "widths": [8, 16, 32, 64], "depths": [1, 1, 1, 1], "layer_scale": 1.0,
         "stochastic_depth_prob": 0.0}

@@ -369,12 +369,16 @@ def test_factory_rejects_bad_settings(kwargs, key):
 
 
 def _compose(backbone: str, protocol: str):
-    """The backbone node as train.py composes it (presets inherit from convnext_small)."""
+    """The backbone settings as a training job builds them: the node train.py composes
+    (presets inherit from convnext_small) under the protocol, which sets `train_mode`."""
     from hydra import compose, initialize_config_dir
+
+    from cdr.method.protocol import ProtocolSpec
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"backbone={backbone}", f"protocol={protocol}"])
-    return OmegaConf.to_container(cfg.backbone, resolve=True)
+    return ProtocolSpec.from_dict(cfg.protocol).backbone(
+        OmegaConf.to_container(cfg.backbone, resolve=True))
 
 
 @pytest.mark.parametrize("backbone", ["convnext_tiny", "convnext_small", "convnext_base",
@@ -382,8 +386,8 @@ def _compose(backbone: str, protocol: str):
 def test_configs_hold_exactly_the_factory_arguments(backbone):
     settings = _compose(backbone, "authors")
     # every factory argument but `normalize`, which is the protocol's (CDRModule passes it)
-    assert list(settings) == [p for p in inspect.signature(build_backbone).parameters
-                              if p != "normalize"]
+    assert sorted(settings) == sorted(p for p in inspect.signature(build_backbone).parameters
+                                      if p != "normalize")
     assert settings["train_mode"] == "authors"
     if backbone != "convnext_demo":
         assert settings | {"name": None} == {

@@ -17,6 +17,7 @@ from cdr.data.kitti_object import list_frame_ids, object_frame
 from cdr.data.readers import read_image_rgb
 from cdr.errors import DataError
 from cdr.models import efficientnet_lite as lite
+from cdr.models.backbone import INPUT_NORMS
 from cdr.models.convnext import StochasticDepth
 from cdr.models.efficientnet_lite import (
     PRESETS,
@@ -24,7 +25,6 @@ from cdr.models.efficientnet_lite import (
     EfficientNetLite,
     SameConv2d,
     build_efficientnet_lite,
-    normalize_input,
     pretrained_weights_file,
     round_channels,
 )
@@ -53,6 +53,12 @@ def _weights_file(name: str) -> Path:
 def golden() -> dict[str, np.ndarray]:
     with np.load(GOLDEN) as arrays:
         return {k: arrays[k] for k in arrays.files}
+
+
+def normalize_input(x: torch.Tensor) -> torch.Tensor:
+    """[0, 1] pixels as the backbone normalises them for a Lite (its "tflite" input_norm)."""
+    (mean,), (std,) = INPUT_NORMS["tflite"]
+    return (x - mean) / std
 
 
 def _golden_input(golden, size: int) -> torch.Tensor:

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from cdr.errors import DataError, MachineError
-from cdr.training.checkpoints import AtomicCheckpointIO, checkpoint_record, resolve_checkpoint
+from cdr.models.checkpoint import checkpoint_record, resolve_checkpoint
+from cdr.training.checkpoints import AtomicCheckpointIO
 
 
 def test_a_full_disk_keeps_the_previous_checkpoint_whole(tmp_path, monkeypatch):

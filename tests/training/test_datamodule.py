@@ -13,7 +13,7 @@ from conftest import compose
 
 from cdr.classes import MAJORITY_CLASS
 from cdr.errors import ConfigError
-from cdr.experiment.config import RunSpec, crop_spec, protocol_spec, sampling_spec, validate
+from cdr.experiment.specs import RunSpec, crop_spec, protocol_spec, sampling_spec
 from cdr.method.balancing import SamplingSpec
 from cdr.method.losses import effective_number_weights
 from cdr.method.protocol import ProtocolSpec
@@ -174,7 +174,7 @@ def test_data_dependent_checks_name_the_key(synthetic_tiny):
 def test_invalid_settings_give_one_line(override, message, tmp_path, test_cache):
     cfg = compose("train", [override], tmp_path, test_cache)
     with pytest.raises(ConfigError, match=message) as err:
-        validate(cfg)
+        RunSpec.from_config(cfg)
     assert "\n" not in str(err.value)
 
 
@@ -184,7 +184,8 @@ def test_specs_from_the_protocol_configs(tmp_path, test_cache):
     assert protocol_spec(authors.protocol) == AUTHORS
     assert protocol_spec(clean.protocol) == CLEAN
     # the crop centre flows into the crop spec, the focal lengths into the model
-    assert crop_spec(authors.crop).centre == "float32" and crop_spec(clean.crop).centre == "exact"
+    assert crop_spec(authors.crop, AUTHORS).centre == "float32"
+    assert crop_spec(clean.crop, CLEAN).centre == "exact"
     assert RunSpec.from_config(authors).module_kwargs([1.0] * 7)["focal"] == "fixed"
     assert RunSpec.from_config(clean).module_kwargs([1.0] * 7)["focal"] == "calib"
     assert sampling_spec(authors.sampling) == SamplingSpec()

@@ -154,7 +154,7 @@ def test_the_served_view_varies_between_epochs(synthetic_tiny):
 def fast_vs_exact(tmp_path, cache, fast: bool, backbone=("experiment=demo_convnext",)):
     cfg = compose("train", [
         *backbone, "data=synthetic_tiny", "protocol=clean", "sampling.majority_size=20",
-        "datamodule.augment=false", "backbone.freeze=true", "backbone.train_mode=eval",
+        "datamodule.augment=false", "backbone.freeze=true", "protocol.train_mode=eval",
         f"fast_path={str(fast).lower()}", "trainer.max_epochs=3", "logger=none",
         "trainer.enable_progress_bar=false", "callbacks.early_stopping=null"],
         tmp_path / ("fast" if fast else "exact"), cache)
