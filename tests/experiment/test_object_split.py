@@ -1,4 +1,4 @@
-"""Training and testing on the object split without split lists (issue 15, defect 5): the 20
+"""Training and testing on the object split without split lists: the 20
 shared KITTI frames, every one pool, are tested on held-out frames that no run trains on."""
 
 from __future__ import annotations

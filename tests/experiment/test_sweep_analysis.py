@@ -1,5 +1,5 @@
 """What a sweep's table and figures say beyond means: the paired comparison across seeds,
-the learning curve over sampling.train_objects, n per bar (issue 20). Sweep folders are laid
+the learning curve over sampling.train_objects, n per bar. Sweep folders are laid
 out by hand with metrics whose numbers are chosen here, so every expected value is
 computed by hand."""
 

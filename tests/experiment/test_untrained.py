@@ -1,4 +1,4 @@
-"""A model that took no training step is not a result (issue 15, defect 6): its metrics.json
+"""A model that took no training step is not a result: its metrics.json
 says "trained": false, and a sweep leaves it out of its figures and exits non-zero."""
 
 from __future__ import annotations

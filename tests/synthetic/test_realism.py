@@ -1,4 +1,4 @@
-"""The synthetic world against the real KITTI frames in ../shared (issue 18), measured as the
+"""The synthetic world against the real KITTI frames in ../shared, measured as the
 realism report measures it (cdr.synthetic.realism): the same preparation, LIDAR ground
 truth and label boxes on both sides."""
 
