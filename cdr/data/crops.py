@@ -14,6 +14,8 @@ from dataclasses import dataclass, fields
 import torch
 import torch.nn.functional as F
 
+from cdr.errors import check_choice
+
 #: the nominal KITTI frame (width, height); the working size is this divided by rfactor
 NOMINAL_SIZE = (1242, 375)
 
@@ -68,14 +70,10 @@ class CropSpec:
             raise ValueError(f"cfactor: must be in (0, 1], got {self.cfactor}")
         if not self.rfactor > 0:
             raise ValueError(f"rfactor: must be > 0, got {self.rfactor}")
-        if self.filter not in FILTERS:
-            raise ValueError(f"filter: must be one of {sorted(FILTERS)}, got {self.filter!r}")
-        if self.padding not in PADDING_MODES:
-            raise ValueError(f"padding: must be one of {PADDING_MODES}, got {self.padding!r}")
-        if self.box_norm not in BOX_NORMS:
-            raise ValueError(f"box_norm: must be one of {BOX_NORMS}, got {self.box_norm!r}")
-        if self.centre not in CENTRES:
-            raise ValueError(f"centre: must be one of {CENTRES}, got {self.centre!r}")
+        check_choice("filter", self.filter, sorted(FILTERS))
+        check_choice("padding", self.padding, PADDING_MODES)
+        check_choice("box_norm", self.box_norm, BOX_NORMS)
+        check_choice("centre", self.centre, CENTRES)
 
     @property
     def working_size(self) -> tuple[int, int]:
@@ -175,10 +173,8 @@ def _box_centre(near: torch.Tensor, far: torch.Tensor, norm: torch.Tensor, work:
     lands just above it for some boxes (e.g. (801, 879) at 621/1242: 420.00003, ceil 421
     instead of 420): their window sits one column right. (A compiler that approximates
     division, as Triton's float32 `/` does, may move a rare window by a column.)"""
-    if centre == "exact":
+    if check_choice("centre", centre, CENTRES) == "exact":
         return _ceil_div((near + far) * work, 2 * norm)
-    if centre != "float32":
-        raise ValueError(f"centre must be one of {CENTRES}, got {centre!r}")
     norm = norm.to(torch.float32)
     start = near.to(torch.float32) / norm
     extent = (far - near).to(torch.float32) / norm
@@ -211,8 +207,7 @@ def crop_resized(resized: torch.Tensor, boxes: torch.Tensor, frame_index: torch.
         [clean] or the nominal 1242×375 [authors].
     centre: the box centre's arithmetic, "exact" [clean] or "float32" [authors].
     """
-    if padding not in PADDING_MODES:
-        raise ValueError(f"padding must be one of {PADDING_MODES}, got {padding!r}")
+    check_choice("padding", padding, PADDING_MODES)
     boxes = boxes.to(torch.int64)
     norm_sizes = norm_sizes.to(torch.int64)
     work_h, work_w = resized.shape[-2], resized.shape[-1]
@@ -252,9 +247,7 @@ def crop_frames(frames: torch.Tensor, boxes: torch.Tensor, frame_index: torch.Te
 def norm_sizes_for(box_norm: str, frame_sizes: torch.Tensor) -> torch.Tensor:
     """(N, 2) sizes boxes are normalised by: the frames' own ("frame") or 1242×375
     ("nominal")."""
-    if box_norm == "frame":
+    if check_choice("box_norm", box_norm, BOX_NORMS) == "frame":
         return frame_sizes.to(torch.int64)
-    if box_norm == "nominal":
-        return torch.tensor(NOMINAL_SIZE, dtype=torch.int64,
-                            device=frame_sizes.device).expand(len(frame_sizes), 2)
-    raise ValueError(f"box_norm must be one of {BOX_NORMS}, got {box_norm!r}")
+    return torch.tensor(NOMINAL_SIZE, dtype=torch.int64,
+                        device=frame_sizes.device).expand(len(frame_sizes), 2)

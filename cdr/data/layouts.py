@@ -63,6 +63,14 @@ def frame_files(ref: FrameRef) -> dict:
     return raw_frame_files(ref.root, *ref.parts)
 
 
+def layout_folders(ref: FrameRef) -> list[Path]:
+    """The folders whose presence decides where a frame's files are looked for: the object
+    layout's `<root>/training/image_2` (`split_root`); the raw layout has none."""
+    if ref.layout == "kitti_object":
+        return [Path(ref.root) / LAYOUT_FOLDER / "image_2"]
+    return []
+
+
 def check_one_image(ref: FrameRef) -> None:
     """DataError when the frame's folder holds two images for it (000003.png and
     000003.jpg): which one is the frame cannot be told, so it is left out. Scans (.bin),

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cdr.errors import check_choice
+
 #: the cap applied to every value before averaging (KITTI's evaluation range)
 MAX_DEPTH = 80.0
 #: values at or below this are "no measurement"
@@ -60,8 +62,7 @@ def lidar_pixels(points: np.ndarray, velo_to_image: np.ndarray, width: int, heig
       `value="camera_z"`, the projected depth; where several points hit one pixel the smallest
       value wins; negative values become 0.
     """
-    if value not in DEPTH_VALUES:
-        raise ValueError(f"depth value must be one of {DEPTH_VALUES}, got {value!r}")
+    check_choice("depth_value", value, DEPTH_VALUES)
     ahead = np.flatnonzero(points[:, 0] >= 0)
     x, y, z = (points[ahead, i].astype(np.float64) for i in range(3))
     # P · R0 · T · (x, y, z, 1), written out: no BLAS call, so worker processes never start

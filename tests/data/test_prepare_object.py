@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from cdr.data.crops import CropSpec
-from cdr.data.prepare import DataSpec, crop_image_boxes, prepare
+from cdr.data.prepare import DataSpec, prepare
+from cdr.data.process import crop_image_boxes
 from cdr.data.readers import read_image_rgb, read_key_value_file, read_velodyne
 from cdr.errors import DataError
 
