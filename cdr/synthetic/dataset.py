@@ -5,12 +5,14 @@ do not depend on which process made it, on the order, or on the other frames. Ev
 written atomically and `label_2` last: a frame with a label file is complete, and an
 interrupted run resumes with the frames it lacks. `manifest.json` records the size, time and
 hash of every file; each use checks the frames against it, and a damaged frame is generated
-again (the same bytes), never used."""
+again (the same bytes), never used. Within one process (a sweep's jobs) the manifest is read
+once while it is unchanged (`cdr.data.memo`); the frames are checked at every use."""
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from collections import Counter
 from dataclasses import dataclass
@@ -21,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cdr.data.boxes import COCO_NAMES, DEFAULT_CONF_THRESHOLD, read_labels
+from cdr.data.memo import FileMemo
 from cdr.data.readers import read_text_lines
 from cdr.errors import DataError
 from cdr.io import (
@@ -50,6 +53,8 @@ STREAMS = {"scene": 0, "camera": 1, "lidar": 2, "detector": 3, "disparity": 4}
 SPLIT_STREAM = 99
 #: the frame's files, in writing order (label_2 last: it marks the frame complete)
 FOLDERS = ("image_2", "calib", "velodyne", "yolo", "monodepth2", "label_2")
+#: manifests read in this process (a KITTI-sized set's records 72 000 files)
+_MANIFESTS = FileMemo(max_entries=2)
 
 
 def frame_id(index: int) -> str:
@@ -121,27 +126,49 @@ def _frame_index(name: str) -> int | None:
     return int(parts[2][:6]) if parts[0] == "training" and len(parts) == 3 else None
 
 
-def _read_manifest(root: Path) -> dict[str, dict]:
+def _read_manifest(root: Path) -> tuple[dict[str, dict], frozenset]:
+    """The data set's records, and the frames they record (None among them: the split lists
+    and the summary). Kept for the next use while the manifest is unchanged: not to be
+    changed."""
+    path = root / MANIFEST
+    return _MANIFESTS.get(str(path), (path,), lambda: _parse_manifest(root),
+                          keep=lambda read: bool(read[0]))
+
+
+def _parse_manifest(root: Path) -> tuple[dict[str, dict], frozenset]:
     try:
-        return read_manifest(root)
+        records = read_manifest(root)
     except FileNotFoundError:
-        return {}
+        records = {}
     except (OSError, ValueError):
         log.warning("%s: unreadable; the frames are checked and recorded again",
                     root / MANIFEST)
-        return {}
+        records = {}
+    return records, frozenset(map(_frame_index, records))
 
 
 def damaged_frames(root: Path, records: dict[str, dict]) -> dict[int | None, str]:
     """frame index (None: the split lists or the summary) -> why it does not match its
     records: a stat call per file, a hash where its time changed."""
     damaged = {}
+    prefix = f"{root}/"
     for name, record in records.items():
-        index = _frame_index(name)
-        if index not in damaged and (problem := file_problem(root / name, record,
-                                                             hash_small=False)):
+        if _as_recorded(prefix + name, record) or (index := _frame_index(name)) in damaged:
+            continue
+        if problem := file_problem(root / name, record, hash_small=False):
             damaged[index] = f"{name}: {problem}"
     return damaged
+
+
+def _as_recorded(path: str, record: dict) -> bool:
+    """Whether the file has its recorded size and modification time, which `file_problem`
+    (small files not hashed) accepts as they are: one stat call, without building a Path
+    (for 72 000 files that is most of the check's time)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return st.st_size == record["bytes"] and st.st_mtime_ns == record["mtime_ns"]
 
 
 def _init_worker():
@@ -204,13 +231,13 @@ SET_FILES = ("ImageSets/pool.txt", "ImageSets/test.txt", "summary.json")
 def _ensure_dataset(root: Path, p, num_workers: int) -> None:
     plain = as_plain(p)
     _claim(root, plain)
-    records = _read_manifest(root)
+    records, recorded = _read_manifest(root)
     damaged = damaged_frames(root, records)
     for index, why in sorted(damaged.items(), key=lambda kv: -1 if kv[0] is None else kv[0]):
         what = "the split lists and summary are" if index is None else \
             f"frame {frame_id(index)} is"
         log.warning("synthetic data %s: %s; %s made again", root, why, what)
-    recorded = {_frame_index(name) for name in records} - set(damaged)
+    recorded = recorded - set(damaged)
     unrecorded = [i for i in range(p.frames) if i not in recorded]
     # a frame with a label file and no record is whole (label_2 is written last): one made
     # before manifests existed, or by a run killed before it wrote the manifest

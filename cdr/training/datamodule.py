@@ -1,8 +1,10 @@
 """The LightningDataModule: object table and crop cache -> training, validation and test
 batches with the paper's balancing and augmentation (docs/method.md §9–§11), under either protocol.
 
-Crops stay in memory as uint8, so an epoch decodes no image. Every random draw comes from a
-generator seeded by (seed, epoch) (the order of an epoch) or (seed, epoch, batch) (the
+Crops stay in memory as uint8, so an epoch decodes no image. They are read at their first
+use (the fast path's batches carry features instead and never read them), and a sweep's later
+jobs reuse those this process read while the crop cache is unchanged. Every random draw comes
+from a generator seeded by (seed, epoch) (the order of an epoch) or (seed, epoch, batch) (the
 augmentation of a batch, the feature view a sample gets), so a run resumed from the end of an
 epoch draws exactly what an uninterrupted run draws."""
 
@@ -17,6 +19,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from cdr.classes import CLASS_NAMES, MAJORITY_CLASS
+from cdr.data.memo import FileMemo
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
 from cdr.errors import ConfigError
@@ -37,6 +40,8 @@ log = logging.getLogger(__name__)
 #: data.splits) is tested on this fraction of its frames (raw layout: of its drives, whose
 #: neighbouring frames are near copies), held out of training
 HELD_OUT_FRACTION = 0.2
+#: the crops read in this process, in table order (a KITTI-sized set's are some 370 MB)
+_CROPS = FileMemo(max_entries=1)
 
 
 def held_out_keys(keys, fraction: float = HELD_OUT_FRACTION) -> list[str]:
@@ -183,6 +188,7 @@ class CDRDataModule(L.LightningDataModule):
         #: batches carry no crops, nothing is augmented, and the crops are loaded only when
         #: near-miss balancing scores them
         self.with_crops = with_crops
+        self._crops: torch.Tensor | None = None
         self.table = None
         #: where the test objects come from: {"source": "split lists"}, or the held-out frames
         self.test_set: dict | None = None
@@ -224,16 +230,27 @@ class CDRDataModule(L.LightningDataModule):
                         unit, ", ".join(held))
         self.pool_index = np.flatnonzero(source == "pool")
         self.test_rows = np.flatnonzero(np.isin(source, self.test_splits))
-        self.crops = None
+
+    @property
+    def crops(self) -> torch.Tensor | None:
+        """Every crop of the table as one uint8 tensor in table order, read at first use;
+        None for a head that takes the box inputs alone (unless near-miss balancing scores
+        the crops). Batches only gather rows of it: it is never changed in place."""
         near_miss = self.balance and self.sampling.strategy in NEAR_MISS_STRATEGIES
-        if not (self.with_crops or near_miss):
-            return
-        # one uint8 tensor in table order (the cache stores one array per split)
+        if self._crops is None and (self.with_crops or near_miss):
+            paths = [self.prepared.table_path] + [self.prepared.crops_path(split)
+                                                  for split in ("pool", "test")]
+            self._crops = _CROPS.get(str(self.prepared.crops_dir), paths, self._read_crops)
+        return self._crops
+
+    def _read_crops(self) -> torch.Tensor:
+        # the cache stores one array per split
+        source = self.table["source_split"]
         pool, test = (self.prepared.load_crops(split) for split in ("pool", "test"))
-        crops = np.empty((len(table), *pool.shape[1:]), dtype=np.uint8)
-        crops[table["source_split"] == "pool"] = pool
-        crops[table["source_split"] == "test"] = test
-        self.crops = torch.from_numpy(crops)
+        crops = np.empty((len(self.table), *pool.shape[1:]), dtype=np.uint8)
+        crops[source == "pool"] = pool
+        crops[source == "test"] = test
+        return torch.from_numpy(crops)
 
     def _balance(self) -> None:
         pool_cls = self.table["cls"][self.pool_index]

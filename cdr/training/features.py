@@ -16,7 +16,8 @@ The store lives beside the crop cache, under a key of everything it depends on (
 cache, the backbone's weights hash, the input normalisation, memory format, views, train
 mode, augmentation and its seed, code version, and the backbone's input size and feature taps
 where they are set), built once under a file lock and reused by
-every run and sweep job."""
+every run and sweep job. Within one process (a sweep's jobs) a store unchanged since it was
+last checked and loaded is neither checked nor read again (`cdr.data.memo`)."""
 
 from __future__ import annotations
 
@@ -24,12 +25,14 @@ import json
 import logging
 import sys
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from cdr.data.memo import FileMemo, checked_whole
 from cdr.data.prepare import Prepared
 from cdr.device import resolve_device
 from cdr.io import (
@@ -47,8 +50,12 @@ from cdr.seeds import derived_seed
 
 log = logging.getLogger(__name__)
 
-#: bumped whenever stored features change for the same key (2: stochastic depth seeded per view)
+#: in every store's key: bumping it rebuilds the stores made by older code
 FEATURE_CODE_VERSION = 2
+#: the stores' tensors loaded in this process (a KITTI-sized store's are some 120 MB)
+_LOADED = FileMemo(max_entries=2)
+#: a store's arrays (train views and their counts only where it has them)
+STORE_ARRAYS = ("eval", "train", "n_views")
 
 
 @dataclass
@@ -121,7 +128,8 @@ def _damaged(path: Path) -> str | None:
     if not (path / "done.json").is_file() and not (path / MANIFEST).is_file():
         return "not built yet"
     try:
-        problem = verified(path, _store_files(path))
+        names = _store_files(path)
+        problem = checked_whole(path, names, MANIFEST, partial(verified, path, names))
     except (OSError, ValueError):
         problem = "done.json is missing or unreadable"
     if problem:
@@ -133,12 +141,16 @@ def _damaged(path: Path) -> str | None:
 
 
 def _load(path: Path) -> FeatureStore:
-    def load(name):
-        return torch.from_numpy(np.load(path / f"{name}.npy"))
+    """The store's tensors, read once in this process while its files are unchanged (they
+    are only ever indexed, never changed in place)."""
+    tensors = _LOADED.get(str(path), [path / f"{name}.npy" for name in STORE_ARRAYS],
+                          partial(_read_arrays, path))
+    return FeatureStore(**dict(zip(STORE_ARRAYS, tensors)), path=path)
 
-    has_train = (path / "train.npy").exists()
-    return FeatureStore(eval=load("eval"), train=load("train") if has_train else None,
-                        n_views=load("n_views") if has_train else None, path=path)
+
+def _read_arrays(path: Path) -> tuple[torch.Tensor | None, ...]:
+    return tuple(torch.from_numpy(np.load(path / f"{name}.npy"))
+                 if (path / f"{name}.npy").exists() else None for name in STORE_ARRAYS)
 
 
 @torch.no_grad()

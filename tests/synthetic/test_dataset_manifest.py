@@ -11,6 +11,8 @@ import logging
 
 from synthetic_helpers import preset_params
 
+import cdr.data.memo
+import cdr.synthetic.dataset as dataset
 from cdr.synthetic import ensure_dataset
 
 
@@ -63,3 +65,31 @@ def test_a_data_set_made_before_manifests_is_recorded_not_made_again(tmp_path, c
     again = json.loads((root / "manifest.json").read_text())["files"]
     assert {n: r["sha256"] for n, r in again.items() if n.startswith("training/")} == {
         n: r["sha256"] for n, r in recorded["files"].items() if n.startswith("training/")}
+
+
+def test_a_frame_damaged_between_two_jobs_of_one_process_is_made_again(tmp_path, caplog,
+                                                                       monkeypatch):
+    """The manifest is read once per process while it is unchanged; the frames are checked at
+    every use, so a sweep's later job finds a frame damaged after the first."""
+    monkeypatch.setattr(cdr.data.memo, "SETTLED_NS", 0)  # files of a moment ago kept too
+    root = tmp_path / "s"
+    ensure_dataset(root, preset_params(frames=2), num_workers=0)
+    before = hashes(root)
+    reads = []
+    real = dataset.read_manifest
+    monkeypatch.setattr(dataset, "read_manifest", lambda *a: reads.append(a) or real(*a))
+    ensure_dataset(root, preset_params(frames=2), num_workers=0)
+    ensure_dataset(root, preset_params(frames=2), num_workers=0)
+    assert len(reads) == 1
+    scan = root / "training" / "velodyne" / "000001.bin"
+    size = scan.stat().st_size
+    scan.write_bytes(scan.read_bytes()[:160])
+    with caplog.at_level(logging.WARNING):
+        ensure_dataset(root, preset_params(frames=2), num_workers=0)
+    assert warnings(caplog) == [f"synthetic data {root}: training/velodyne/000001.bin: 160 "
+                                f"bytes, {size} recorded; frame 000001 is made again"]
+    assert hashes(root) == before
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        ensure_dataset(root, preset_params(frames=2), num_workers=0)
+    assert "is complete (2 frames)" in caplog.text and len(reads) == 2  # the new manifest

@@ -11,6 +11,7 @@ import pytest
 import torch
 from conftest import compose
 
+import cdr.data.memo
 from cdr.classes import MAJORITY_CLASS
 from cdr.errors import ConfigError
 from cdr.experiment.specs import RunSpec, crop_spec, protocol_spec, sampling_spec
@@ -81,6 +82,21 @@ def test_a_box_inputs_only_head_gets_the_same_batches_without_crops(synthetic_ti
     assert np.array_equal(nm.balanced.train, datamodule(
         prepared, sampling=SamplingSpec("nm1", majority_size=20)).balanced.train)
     assert all(x.crops is None for x in epoch_batches(nm.train_dataloader(), 0))
+
+
+def test_crops_are_read_at_first_use_and_once_while_unchanged(synthetic_tiny, monkeypatch):
+    """A fast-path job's batches carry features and never read the crops; a later job of
+    the same process reuses the crops the first read, until the crop cache changes."""
+    monkeypatch.setattr(cdr.data.memo, "SETTLED_NS", 0)  # files of a moment ago kept too
+    _, prepared = synthetic_tiny
+    first = datamodule(prepared)
+    assert first._crops is None  # set up (balanced) without them
+    crops = first.crops
+    assert datamodule(prepared).crops is crops
+    path = prepared.crops_path("pool")
+    path.write_bytes(path.read_bytes())  # rewritten: its times change
+    again = datamodule(prepared).crops
+    assert again is not crops and torch.equal(again, crops)
 
 
 def test_augmentation_changes_minority_training_samples_only(synthetic_tiny):

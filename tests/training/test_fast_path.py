@@ -4,12 +4,14 @@ key, and the K views."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
 import torch
 from conftest import compose
 
+import cdr.data.memo
 from cdr.classes import MAJORITY_CLASS
 from cdr.experiment.run import run
 from cdr.method.balancing import SamplingSpec
@@ -60,6 +62,32 @@ def test_store_is_reused_and_rebuilt_when_its_key_changes(synthetic_tiny, monkey
                               progress=False)
         assert store.built and count.calls > before
         assert store.path != first.path
+
+
+def test_a_store_damaged_between_two_jobs_of_one_process_is_rebuilt(synthetic_tiny,
+                                                                    monkeypatch):
+    """A store checked and loaded once is neither checked nor read again while its files are
+    unchanged; one changed after that (same size, its time put back) is rebuilt."""
+    monkeypatch.setattr(cdr.data.memo, "SETTLED_NS", 0)  # files of a moment ago kept too
+    _, prepared = synthetic_tiny
+    net = frozen_net(seed=7)
+    built = feature_store(prepared, net, views=1, progress=False)
+    loads = []
+    real = np.load
+    monkeypatch.setattr(np, "load", lambda path, **k: loads.append(path.name) or real(
+        path, **k))
+    first = feature_store(prepared, net, views=1, progress=False)
+    again = feature_store(prepared, net, views=1, progress=False)
+    # the arrays the build loaded: checked (a stat call a file), not read again
+    assert not first.built and not again.built and again.eval is built.eval and loads == []
+    path = built.path / "eval.npy"
+    st, data = path.stat(), bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    with open(path, "r+b") as f:
+        f.write(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    rebuilt = feature_store(prepared, net, views=1, progress=False)
+    assert rebuilt.built and torch.equal(rebuilt.eval, built.eval) and "eval.npy" in loads
 
 
 def test_an_interrupted_store_build_resumes_and_equals_an_uninterrupted_one(synthetic_tiny,
