@@ -58,11 +58,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP) ## create .venv and install the project (TORCH=... to choose the torch build)
 
-test: $(STAMP) ## run the test suite (slow tests excluded)
-	$(PY) -m pytest -q
+# test processes (pytest-xdist): each runs its tests on one torch thread; 0 runs them in this
+# process alone
+TEST_WORKERS ?= 2
+
+test: $(STAMP) ## run the test suite (slow tests excluded; TEST_WORKERS processes)
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 test-all: $(STAMP) ## run every test, the slow ones too
-	$(PY) -m pytest -q -m "slow or not slow"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "slow or not slow"
 
 lint: $(STAMP) ## ruff
 	$(PY) -m ruff check cdr tests *.py
