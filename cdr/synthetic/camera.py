@@ -8,6 +8,7 @@ import cv2
 import numba
 import numpy as np
 
+from cdr.synthetic.normal_draws import standard_normal_f32
 from cdr.synthetic.surface import clip_scalar
 
 
@@ -38,28 +39,30 @@ def camera(linear: np.ndarray, trans: np.ndarray, cn, light, rng: np.random.Gene
     # cos^4-like fall-off towards the corners
     x2 = (((np.arange(W) - W / 2) / (W / 2)) ** 2 * 0.6).astype(np.float32)
     y2 = (((np.arange(H) - H / 2) / (W / 2)) ** 2 * 0.6).astype(np.float32)
-    vignette = 1.0 - np.float32(rng.uniform(*cn.vignetting)) * (x2[None, :] + y2[:, None])
+    vignetting = np.float32(rng.uniform(*cn.vignetting))
     gain = (light.exposure * light.white_balance).astype(np.float32)
-    img = _expose(linear, trans, light.sky_horizon.astype(np.float32), gain, vignette)
+    img = _expose(linear, trans, light.sky_horizon.astype(np.float32), gain, x2, y2,
+                  vignetting)
     img = cv2.GaussianBlur(img, (0, 0), rng.uniform(*cn.blur_sd_px))
     read, shot = rng.uniform(*cn.read_noise), rng.uniform(*cn.shot_noise)
-    noise = rng.standard_normal(img.shape, dtype=np.float32)
+    noise = standard_normal_f32(rng, img.size)
     return _sensor(img, noise, np.float32(read * read), np.float32(shot * shot),
                    tone_table(rng.uniform(*cn.contrast)))
 
 
 @numba.njit(cache=True)
-def _expose(linear, trans, haze, gain, vignette):
-    """The haze over the scene's light, times the exposure and the vignetting (float32, in
-    numpy's order of operations)."""
+def _expose(linear, trans, haze, gain, x2, y2, vignetting):
+    """The haze over the scene's light, times the exposure and the vignetting
+    1 - vignetting · (x2 + y2) (float32, in numpy's order of operations)."""
     H, W = trans.shape
     img = np.empty((H, W, 3), dtype=np.float32)
     for v in range(H):
         for u in range(W):
             t = trans[v, u]
+            vignette = np.float32(1) - vignetting * (x2[u] + y2[v])
             for c in range(3):
                 img[v, u, c] = (linear[v, u, c] * t + haze[c] * (np.float32(1) - t)) * gain[c] \
-                    * vignette[v, u]
+                    * vignette
     return img
 
 

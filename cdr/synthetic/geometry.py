@@ -67,42 +67,29 @@ def visible_hull_points(corners: np.ndarray, near: float) -> tuple[np.ndarray, n
             np.concatenate([corners[..., 2] >= near, crosses], axis=1))
 
 
-def ray_box(origin_local: np.ndarray, dirs_local: np.ndarray, lo: np.ndarray, hi: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """Slab test of rays (one origin, (N, 3) directions, box coordinates) against lo..hi.
-
-    Returns the entry distance (inf where the ray misses or starts inside) and the axis of
-    the entry face (0, 1, 2)."""
-    return _ray_box(np.asarray(origin_local, dtype=np.float64),
-                    np.ascontiguousarray(dirs_local, dtype=np.float64),
-                    np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
-
-
-@numba.njit(cache=True)
-def _ray_box(o, dirs, lo, hi):
-    """numpy's slab test, compiled: fmin/fmax drop a nan (0 · inf), max/min and argmax keep
-    the first nan, as numpy's do."""
-    n = len(dirs)
-    t_hit, axis = np.empty(n), np.empty(n, dtype=np.int64)
-    for i in range(n):
-        t_in, t_out, a = 0.0, 0.0, 0
-        for j in range(3):
-            if dirs[i, j] == 0:
-                # a ray parallel to a slab: inside it for all t or never
-                inside = o[j] > lo[j] and o[j] < hi[j]
-                near, far = (-np.inf, np.inf) if inside else (np.inf, -np.inf)
-            else:
-                inv = 1.0 / dirs[i, j]
-                t0, t1 = (lo[j] - o[j]) * inv, (hi[j] - o[j]) * inv
-                near = t0 if (t0 <= t1 or np.isnan(t1)) else t1
-                far = t0 if (t0 >= t1 or np.isnan(t1)) else t1
-            if j == 0:
-                t_in, t_out = near, far
-            else:
-                if not np.isnan(t_in) and (near > t_in or np.isnan(near)):
-                    t_in, a = near, j
-                if not np.isnan(t_out) and (far < t_out or np.isnan(far)):
-                    t_out = far
-        axis[i] = a
-        t_hit[i] = t_in if (t_in < t_out and t_in > 0) else np.inf
-    return t_hit, axis
+@numba.njit(cache=True, inline="always")
+def ray_box(o, d, lo, hi):
+    """Slab test of the ray o + t·d against the box lo..hi (box coordinates; all 3-tuples:
+    inlined into a loop, an array argument would cost a reference count update per ray): the
+    entry distance (inf where the ray misses or starts inside) and the axis of the
+    entry face (0, 1, 2). numpy's slab test, compiled: fmin/fmax drop a nan (0 · inf),
+    max/min and argmax keep the first nan, as numpy's do."""
+    t_in, t_out, a = 0.0, 0.0, 0
+    for j in range(3):
+        if d[j] == 0:
+            # a ray parallel to a slab: inside it for all t or never
+            inside = o[j] > lo[j] and o[j] < hi[j]
+            near, far = (-np.inf, np.inf) if inside else (np.inf, -np.inf)
+        else:
+            inv = 1.0 / d[j]
+            t0, t1 = (lo[j] - o[j]) * inv, (hi[j] - o[j]) * inv
+            near = t0 if (t0 <= t1 or np.isnan(t1)) else t1
+            far = t0 if (t0 >= t1 or np.isnan(t1)) else t1
+        if j == 0:
+            t_in, t_out = near, far
+        else:
+            if not np.isnan(t_in) and (near > t_in or np.isnan(near)):
+                t_in, a = near, j
+            if not np.isnan(t_out) and (far < t_out or np.isnan(far)):
+                t_out = far
+    return (t_in if (t_in < t_out and t_in > 0) else np.inf), a

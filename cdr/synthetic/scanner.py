@@ -4,15 +4,20 @@
 -24.9), one firing per azimuth step; each ray's nearest hit wins, within the maximum range.
 Points are written in velodyne coordinates (x forward, y left, z up) as float32 x, y, z,
 reflectance, like KITTI's .bin files. By default only rays in the camera's field of view are
-cast and only points that project into the image are kept (KITTI's `velodyne_reduced`)."""
+cast and only points that project into the image are kept (KITTI's `velodyne_reduced`).
+
+The rays are cast box by box in compiled loops, with numpy's arithmetic (products.py);
+the random draws are numpy's, in the order they have always been drawn."""
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
-from cdr.synthetic.geometry import all_box_corners, ray_box, rot_y
+from cdr.synthetic.geometry import all_box_corners, ray_box
+from cdr.synthetic.products import gemm3, gemv3, rotated_back, row_dot, times_rot_y
 from cdr.synthetic.scene import Scene
 from cdr.synthetic.surface import box_surface, ground_surface
 
@@ -69,57 +74,177 @@ def _returns(scene: Scene, X: np.ndarray, dirs_ref: np.ndarray, part: np.ndarray
              axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Reflectance and glass flag of hits at X (reference coordinates) along dirs_ref, on
     part `part` (-1: the ground) entered through a face of `axis`."""
-    rig = scene.rig
-    n = rig.ground_normal
+    rig, road = scene.rig, scene.road
     refl = np.zeros(len(X))
     glass = np.zeros(len(X), dtype=bool)
-    ground = part < 0
-    if ground.any():
-        r, s = scene.road.to_road(X[ground] @ rig.e1, X[ground] @ rig.e2)
-        _, refl[ground] = ground_surface(scene.road, r, s, np.full(len(r), 0.02))
-        refl[ground] *= 0.4 + 0.6 * np.abs(dirs_ref[ground] @ n)
-    boxes = np.nonzero(~ground)[0]
+    ground = np.nonzero(part < 0)[0]
+    if len(ground):
+        r, s, incidence = _ground_hits(X, dirs_ref, ground, rig.e1, rig.e2, rig.ground_normal,
+                                       float(road.r_cam), 0.5 * road.curvature)
+        _, refl_ground = ground_surface(road, r, s, np.full(len(r), 0.02))
+        refl[ground] = refl_ground * incidence
+    boxes = np.nonzero(part >= 0)[0]
     if len(boxes):
         # each part's points in turn (in index order), rotated by the part's own matrix
         order = boxes[np.argsort(part[boxes], kind="stable")]
-        ks, starts = np.unique(part[order], return_index=True)
-        q, dl = np.empty((len(order), 3)), np.empty((len(order), 3))
-        for k, a, b in zip(ks, starts, [*starts[1:], len(order)]):
-            R = rot_y(scene.part_ry[k])
-            q[a:b] = (X[order[a:b]] - scene.part_loc[k]) @ R
-            dl[a:b] = dirs_ref[order[a:b]] @ R
+        _, starts = np.unique(part[order], return_index=True)
+        q, d_axis = _box_local(X, dirs_ref, order, starts.astype(np.int64), part, axis,
+                               np.cos(scene.part_ry), np.sin(scene.part_ry), scene.part_loc)
         k, ax = part[order], axis[order]
-        d_axis = dl[np.arange(len(dl)), ax]
         _, glass[order], r_k = box_surface(scene.material_table, k, ax, -np.sign(d_axis), q,
                                            scene.part_lo[k], scene.part_hi[k])
         refl[order] = r_k * (0.4 + 0.6 * np.abs(d_axis))
     return refl, glass
 
 
-def _hits_beyond(scene: Scene, origin: np.ndarray, dirs: np.ndarray, beams: np.ndarray,
-                 cols: np.ndarray, windows: dict, obj: int):
+@numba.njit(cache=True)
+def _ground_hits(X, dirs, ground, e1, e2, n, r_cam, half_curvature):
+    """Road coordinates (road.to_road of e1·X, e2·X) of the ground hits X[ground] and their
+    incidence factor 0.4 + 0.6 |d·n|."""
+    rows = len(ground)
+    r, s, incidence = np.empty(rows), np.empty(rows), np.empty(rows)
+    for i in range(rows):
+        x = X[ground[i]]
+        d = dirs[ground[i]]
+        a = row_dot(x[0], x[1], x[2], e1[0], e1[1], e1[2], rows)
+        b = row_dot(x[0], x[1], x[2], e2[0], e2[1], e2[2], rows)
+        r[i], s[i] = a + r_cam - half_curvature * (b * b), b
+        incidence[i] = 0.4 + 0.6 * abs(row_dot(d[0], d[1], d[2], n[0], n[1], n[2], rows))
+    return r, s, incidence
+
+
+@numba.njit(cache=True)
+def _box_local(X, dirs, order, starts, part, axis, cos, sin, loc):
+    """The hits X[order] in their parts' coordinates, and the component of the rays along
+    the axis of the face they enter; order groups the hits by part, the groups at starts."""
+    q, d_axis = np.empty((len(order), 3)), np.empty(len(order))
+    for g in range(len(starts)):
+        end = starts[g + 1] if g + 1 < len(starts) else len(order)
+        rows = end - starts[g]
+        for i in range(starts[g], end):
+            h = order[i]
+            k = part[h]
+            c, s = cos[k], sin[k]
+            q[i, 0], q[i, 1], q[i, 2] = times_rot_y(c, s, X[h, 0] - loc[k, 0],
+                                                    X[h, 1] - loc[k, 1], X[h, 2] - loc[k, 2],
+                                                    rows)
+            d_axis[i] = times_rot_y(c, s, dirs[h, 0], dirs[h, 1], dirs[h, 2], rows)[axis[h]]
+    return q, d_axis
+
+
+@numba.njit(cache=True)
+def _cast_boxes(d, best, parts, col_flags, beam_flags, cos, sin, origin, loc, lo, hi):
+    """Cast every ray of each part's angular window (its flagged columns and beams) at the
+    part, in order, keeping the nearest hit (the first of equal ones) in `best`; the part
+    and entry axis of each ray's hit (-1: none), and the parts' windows (c0, c1, b0, b1)."""
+    B, C = best.shape
+    best_part = np.full((B, C), -1, dtype=np.int64)
+    best_axis = np.zeros((B, C), dtype=np.int64)
+    windows = np.empty((len(parts), 4), dtype=np.int64)
+    has_window = np.zeros(len(parts), dtype=np.bool_)
+    cols, beams = np.empty(C, dtype=np.int64), np.empty(B, dtype=np.int64)
+    for j in range(len(parts)):
+        nc, nb = 0, 0
+        for c in range(C):
+            if col_flags[j, c]:
+                cols[nc], nc = c, nc + 1
+        for b in range(B):
+            if beam_flags[j, b]:
+                beams[nb], nb = b, nb + 1
+        if nc == 0 or nb == 0:
+            continue
+        k = parts[j]
+        windows[j] = (cols[0], cols[nc - 1], beams[0], beams[nb - 1])
+        has_window[j] = True
+        o = rotated_back(cos[k], sin[k], origin[0] - loc[k, 0], origin[1] - loc[k, 1],
+                         origin[2] - loc[k, 2])
+        box_lo, box_hi = (lo[k, 0], lo[k, 1], lo[k, 2]), (hi[k, 0], hi[k, 1], hi[k, 2])
+        for bi in range(nb):
+            b = beams[bi]
+            for ci in range(nc):
+                c = cols[ci]
+                dl = times_rot_y(cos[k], sin[k], d[b, c, 0], d[b, c, 1], d[b, c, 2], nc * nb)
+                t, a = ray_box(o, dl, box_lo, box_hi)
+                if t < best[b, c]:
+                    best[b, c], best_part[b, c], best_axis[b, c] = t, k, a
+    return best_part, best_axis, windows[has_window], parts[has_window]
+
+
+@numba.njit(cache=True)
+def _hits_beyond(dirs, beams, cols, windows, window_parts, part_obj, obj, cos, sin, origin,
+                 loc, lo, hi, n, height):
     """(t, part, axis) of the nearest hits of rays (beam, column indices) on the ground and on
-    every part but those of agent `obj` (windows: each part's beam and column range)."""
-    rig = scene.rig
-    n = rig.ground_normal
-    denom = dirs @ n
-    with np.errstate(divide="ignore"):
-        best = np.where(denom > 1e-9, (rig.cam_height - n @ origin) / denom, np.inf)
-    part = np.full(len(dirs), -1, dtype=np.int64)
-    axis = np.zeros(len(dirs), dtype=np.int64)
-    ks = np.array(list(windows), dtype=np.int64)
-    c0, c1, b0, b1 = np.array(list(windows.values()), dtype=np.int64).reshape(-1, 4).T
-    # which rays fall in which part's window: (parts, rays)
-    inside = ((beams >= b0[:, None]) & (beams <= b1[:, None]) & (cols >= c0[:, None])
-              & (cols <= c1[:, None]))
-    for i in np.nonzero(inside.any(axis=1) & (scene.part_obj[ks] != obj))[0]:
-        k, idx = ks[i], np.nonzero(inside[i])[0]
-        R = rot_y(scene.part_ry[k])
-        t, a = ray_box(R.T @ (origin - scene.part_loc[k]), dirs[idx] @ R, scene.part_lo[k],
-                       scene.part_hi[k])
-        closer = t < best[idx]
-        best[idx[closer]], part[idx[closer]], axis[idx[closer]] = t[closer], k, a[closer]
+    every part but those of agent `obj` (windows: each part's column and beam range);
+    height: the velodyne's height above the ground, h - n·origin."""
+    rows = len(dirs)
+    best = np.empty(rows)
+    part = np.full(rows, -1, dtype=np.int64)
+    axis = np.zeros(rows, dtype=np.int64)
+    for i in range(rows):
+        denom = row_dot(dirs[i, 0], dirs[i, 1], dirs[i, 2], n[0], n[1], n[2], rows)
+        best[i] = height / denom if denom > 1e-9 else np.inf
+    inside = np.empty(rows, dtype=np.int64)
+    for w in range(len(window_parts)):
+        k = window_parts[w]
+        c0, c1, b0, b1 = windows[w, 0], windows[w, 1], windows[w, 2], windows[w, 3]
+        m = 0
+        for i in range(rows):
+            if b0 <= beams[i] <= b1 and c0 <= cols[i] <= c1:
+                inside[m], m = i, m + 1
+        if m == 0 or part_obj[k] == obj:
+            continue
+        o = rotated_back(cos[k], sin[k], origin[0] - loc[k, 0], origin[1] - loc[k, 1],
+                         origin[2] - loc[k, 2])
+        box_lo, box_hi = (lo[k, 0], lo[k, 1], lo[k, 2]), (hi[k, 0], hi[k, 1], hi[k, 2])
+        for r in range(m):
+            i = inside[r]
+            dl = times_rot_y(cos[k], sin[k], dirs[i, 0], dirs[i, 1], dirs[i, 2], m)
+            t, a = ray_box(o, dl, box_lo, box_hi)
+            if t < best[i]:
+                best[i], part[i], axis[i] = t, k, a
     return best, part, axis
+
+
+@numba.njit(cache=True)
+def _gather_hits(best, best_part, best_axis, d, dv, max_range):
+    """The rays that hit within the range, beam by beam: (beam, column, t, part, axis,
+    direction in reference and in velodyne coordinates)."""
+    B, C = best.shape
+    count = 0
+    for b in range(B):
+        for c in range(C):
+            count += best[b, c] <= max_range
+    beam_of, col_of = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    t, part, axis = np.empty(count), np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    dirs_ref, dirs_velo = np.empty((count, 3)), np.empty((count, 3))
+    i = 0
+    for b in range(B):
+        for c in range(C):
+            if best[b, c] <= max_range:
+                beam_of[i], col_of[i], t[i] = b, c, best[b, c]
+                part[i], axis[i] = best_part[b, c], best_axis[b, c]
+                dirs_ref[i], dirs_velo[i] = d[b, c], dv[b, c]
+                i += 1
+    return beam_of, col_of, t, part, axis, dirs_ref, dirs_velo
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _in_image(points, origin, rotation, cam_centre, K, width, height):
+    """The points (velodyne coordinates) that camera 2 sees inside its image, as float32:
+    origin + points @ rotation.T, relative to the camera, projected."""
+    rows = len(points)
+    keep = np.zeros(rows, dtype=np.bool_)
+    cam = np.empty(3)
+    for i in range(rows):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for j in range(3):
+            r0, r1, r2 = rotation[j, 0], rotation[j, 1], rotation[j, 2]
+            turned = gemm3(x, y, z, r0, r1, r2) if rows >= 2 else gemv3(r0, r1, r2, x, y, z)
+            cam[j] = origin[j] + turned - cam_centre[j]
+        u = K[0, 0] * cam[0] / cam[2] + K[0, 2]
+        v = K[1, 1] * cam[1] / cam[2] + K[1, 2]
+        keep[i] = cam[2] > 0 and u >= 0 and u < width and v >= 0 and v < height
+    return points[keep].astype(np.float32)
 
 
 def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
@@ -135,10 +260,9 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     origin = rig.velo_origin
     n = rig.ground_normal
     denom = d @ n
+    height = rig.cam_height - n @ origin
     with np.errstate(divide="ignore"):
-        best = np.where(denom > 1e-9, (rig.cam_height - n @ origin) / denom, np.inf)
-    best_part = np.full(best.shape, -1, dtype=np.int64)
-    best_axis = np.zeros(best.shape, dtype=np.int64)
+        best = np.where(denom > 1e-9, height / denom, np.inf)
     corners = (all_box_corners(scene.part_lo, scene.part_hi, scene.part_ry, scene.part_loc)
                - origin) @ rig.velo_rotation
     # boxes beyond the range, or (in the camera's view only) wholly behind the sensor
@@ -147,31 +271,14 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     reachable = nearest <= lp.max_range_m
     if not lp.full_360:
         reachable &= corners[..., 0].max(axis=1) > 0
-    windows = {}
     parts = np.nonzero(reachable)[0]
     col_flags, beam_flags = _angular_windows(corners[parts], az, elev)
-    for k, col_in, beam_in in zip(parts, col_flags, beam_flags):
-        lo, hi, ry, loc = scene.part_lo[k], scene.part_hi[k], scene.part_ry[k], scene.part_loc[k]
-        cols, beams = np.nonzero(col_in)[0], np.nonzero(beam_in)[0]
-        if len(cols) == 0 or len(beams) == 0:
-            continue
-        windows[k] = (cols.min(), cols.max(), beams.min(), beams.max())
-        R = rot_y(ry)
-        sub = d[beams[:, None], cols[None, :]].reshape(-1, 3)
-        t, axis = ray_box(R.T @ (origin - loc), sub @ R, lo, hi)
-        t = t.reshape(len(beams), len(cols))
-        view = best[beams[:, None], cols[None, :]]
-        closer = t < view
-        if closer.any():
-            bi, ci = np.nonzero(closer)
-            best[beams[bi], cols[ci]] = t[bi, ci]
-            best_part[beams[bi], cols[ci]] = k
-            best_axis[beams[bi], cols[ci]] = axis.reshape(t.shape)[bi, ci]
-    hit = best <= lp.max_range_m
-    beam_of, col_of = np.nonzero(hit)
-    t = best[hit]
-    dirs_ref, dirs_velo = d[hit], dv[hit]
-    part, axis = best_part[hit], best_axis[hit]
+    cos, sin = np.cos(scene.part_ry), np.sin(scene.part_ry)
+    best_part, best_axis, windows, window_parts = _cast_boxes(
+        d, best, parts, col_flags, beam_flags, cos, sin, origin, scene.part_loc,
+        scene.part_lo, scene.part_hi)
+    beam_of, col_of, t, part, axis, dirs_ref, dirs_velo = _gather_hits(
+        best, best_part, best_axis, d, dv, lp.max_range_m)
     keep = rng.random(len(t)) >= lp.dropout
     refl, glass = _returns(scene, origin + t[:, None] * dirs_ref, dirs_ref, part, axis)
     # a vehicle's windows let most of the laser through: it returns from what lies beyond the
@@ -180,8 +287,9 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     through = agent_glass & (rng.random(len(t)) < lp.glass_transmission)
     for obj in np.unique(scene.part_obj[part[through]]):
         sel = np.nonzero(through & (scene.part_obj[np.maximum(part, 0)] == obj))[0]
-        t[sel], part[sel], axis[sel] = _hits_beyond(scene, origin, dirs_ref[sel], beam_of[sel],
-                                                    col_of[sel], windows, obj)
+        t[sel], part[sel], axis[sel] = _hits_beyond(
+            dirs_ref[sel], beam_of[sel], col_of[sel], windows, window_parts, scene.part_obj,
+            obj, cos, sin, origin, scene.part_loc, scene.part_lo, scene.part_hi, n, height)
     beyond = through & (t <= lp.max_range_m)
     if beyond.any():
         refl[beyond], glass[beyond] = _returns(
@@ -193,12 +301,7 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     t_noisy = t + rng.normal(0.0, lp.range_noise_m, len(t))
     refl = np.clip(refl + rng.normal(0.0, lp.reflectance_noise, len(t)), 0.0, 0.99)
     points = np.concatenate([t_noisy[:, None] * dirs_velo, refl[:, None]], axis=1)[keep]
-    if not lp.full_360:
-        ref = origin + (points[:, :3] @ rig.velo_rotation.T)
-        cam = ref - rig.cam_centre
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = rig.K[0, 0] * cam[:, 0] / cam[:, 2] + rig.K[0, 2]
-            v = rig.K[1, 1] * cam[:, 1] / cam[:, 2] + rig.K[1, 2]
-        inside = (cam[:, 2] > 0) & (u >= 0) & (u < rig.width) & (v >= 0) & (v < rig.height)
-        points = points[inside]
-    return points.astype(np.float32)
+    if lp.full_360:
+        return points.astype(np.float32)
+    return _in_image(points, origin, rig.velo_rotation, rig.cam_centre, rig.K, rig.width,
+                     rig.height)

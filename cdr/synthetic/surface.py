@@ -7,7 +7,8 @@ array code it replaces, operation for operation and in the same precision (float
 Python float met the float32 texture, as numpy computes it), so every frame keeps its bits.
 Only operations that round the same everywhere: + - * /, sqrt, floor, fmod, comparisons (no
 fused multiply-adds: numba does not contract without fastmath), and hypot, which calls the C
-library as numpy does. numpy's own power, exp and matrix products stay numpy calls."""
+library as numpy does. numpy's own power and exp stay numpy calls; the sensors' matrix
+products are rounded as numpy's (products.py)."""
 
 from __future__ import annotations
 
@@ -144,36 +145,47 @@ def _box_surface(materials, part, axis, sign, q, lo, hi):
     albedo, glass, refl = np.empty((n, 3)), np.zeros(n, dtype=np.bool_), np.empty(n)
     for i in range(n):
         rgb, glass[i], refl[i] = box_point(
-            materials, part[i], axis[i], sign[i], q[i, 0], q[i, 1], q[i, 2],
+            material_row(materials, part[i]), axis[i], sign[i], q[i, 0], q[i, 1], q[i, 2],
             (lo[i, 0], lo[i, 1], lo[i, 2]), (hi[i, 0], hi[i, 1], hi[i, 2]))
         for j in range(3):
             albedo[i, j] = rgb[j]
     return albedo, glass, refl
 
 
-@numba.njit(cache=True, inline="always")
-def box_point(materials, k, a, sign, x, y, z, lo, hi):
-    """box_surface at one point (x, y, z) of part k (MaterialTable.arrays; extents lo, hi as
-    tuples) on a face of axis a: ((r, g, b) albedo, glass, reflectance)."""
+@numba.njit(cache=True)
+def material_row(materials, k):
+    """Row k of MaterialTable.arrays as scalars, for box_point: (pattern, colour, colour2,
+    tex_amp, tex_scale, tex_offset, reflectance, window_period), colours and offset tuples."""
     pattern, colour, colour2, tex_amp, tex_scale, tex_offset, reflectance, period = materials
+    return (pattern[k], (colour[k, 0], colour[k, 1], colour[k, 2]),
+            (colour2[k, 0], colour2[k, 1], colour2[k, 2]), tex_amp[k], tex_scale[k],
+            (tex_offset[k, 0], tex_offset[k, 1]), reflectance[k], period[k])
+
+
+# box_point takes scalars and tuples only: inlined into a loop, an array argument would cost
+# a reference count increment and decrement per point
+@numba.njit(cache=True, inline="always")
+def box_point(row, a, sign, x, y, z, lo, hi):
+    """box_surface at one point (x, y, z) of a part (material_row; extents lo, hi as tuples)
+    on a face of axis a: ((r, g, b) albedo, glass, reflectance)."""
+    pattern, base, second, tex_amp, tex_scale, tex_offset, reflectance, period = row
     # face coordinates: (u, v) normalised, (mu, mv) metres; v runs top -> bottom
     u = _unit(z, lo[2], hi[2]) if a == 0 else _unit(x, lo[0], hi[0])
     v = _unit(z, lo[2], hi[2]) if a == 1 else _unit(y, lo[1], hi[1])
     mu = z if a == 0 else x
     mv = z if a == 1 else y
-    tex_u = mu / tex_scale[k] + tex_offset[k, 0]
-    tex_v = mv / tex_scale[k] + tex_offset[k, 1]
+    tex_u = mu / tex_scale + tex_offset[0]
+    tex_v = mv / tex_scale + tex_offset[1]
     grain = texel(NOISE_FINE, tex_u, tex_v)
-    base = (colour[k, 0], colour[k, 1], colour[k, 2])
-    second = (colour2[k, 0], colour2[k, 1], colour2[k, 2])
-    rgb = _scaled(base, np.float64(np.float32(1.0) + tex_amp[k] * grain))
-    rgb, glass, r = _paint(pattern[k], rgb, reflectance[k], base, second, tex_amp[k],
-                           tex_offset[k, 0], tex_offset[k, 1], period[k], grain, tex_u, tex_v,
-                           u, v, mu, y, lo[0], hi[0], a, sign)
+    rgb = _scaled(base, np.float64(np.float32(1.0) + tex_amp * grain))
+    rgb, glass, r = _paint(pattern, rgb, reflectance, base, second, tex_amp, tex_offset[0],
+                           tex_offset[1], period, grain, tex_u, tex_v, u, v, mu, y, lo[0],
+                           hi[0], a, sign)
     if glass:
         rgb = _scaled(second, np.float64(np.float32(1.0) + np.float32(0.3) * grain))
         r = 0.05
-    return (clip_scalar(rgb[0], 0.0, 1.0), clip_scalar(rgb[1], 0.0, 1.0), clip_scalar(rgb[2], 0.0, 1.0)), glass, r
+    return (clip_scalar(rgb[0], 0.0, 1.0), clip_scalar(rgb[1], 0.0, 1.0),
+            clip_scalar(rgb[2], 0.0, 1.0)), glass, r
 
 
 @numba.njit(cache=True)
@@ -343,57 +355,61 @@ def ground_surface(road, r: np.ndarray, s: np.ndarray, footprint: np.ndarray):
 
 @numba.njit(cache=True)
 def _ground_surface(tables, r, s, footprint):
-    n = len(r)
-    albedo, refl = np.empty((n, 3)), np.empty(n)
-    for i in range(n):
-        rgb, refl[i] = ground_point(tables, r[i], s[i], footprint[i])
-        for j in range(3):
-            albedo[i, j] = rgb[j]
-    return albedo, refl
-
-
-@numba.njit(cache=True, inline="always")
-def ground_point(tables, r, s, footprint):
-    """ground_surface at one point: ((r, g, b) albedo, reflectance)."""
+    """ground_surface of every point, the arrays of `tables` bound once outside the loop."""
     (off_u, off_v, edges, colour, refl0, amp, amp_coarse, zone_codes, track_centres, lw,
      line_pos, line_dashed, half, dash, period, dash_phase) = tables
     asphalt, walk_l, walk_r, bed = zone_codes[0], zone_codes[1], zone_codes[2], zone_codes[3]
-    tex_u, tex_v = r / 0.04 + off_u, s / 0.04 + off_v
-    grain = texel(NOISE_FINE, tex_u, tex_v)
-    coarse = texel(NOISE_COARSE, tex_u * 0.05, tex_v * 0.05)
-    z = 0  # np.searchsorted(edges, r): the edges left of r
-    while z < len(edges) and edges[z] < r:
-        z += 1
-    rgb = _scaled(_rgb(colour[z]), 1.0 + amp[z] * grain + amp_coarse[z] * coarse)
-    rf = refl0[z] + np.float32(0.05) * grain
-    # tyres polish two bands in every lane; paving stones have joints
-    if z == asphalt:
-        in_lane = _mod(r, lw) / lw
-        if _between(in_lane, 0.2, 0.32) or _between(in_lane, 0.68, 0.8):
-            rgb = _scaled(rgb, 0.92)
-    if (z == walk_l or z == walk_r) and (_mod(r, 0.3) < 0.015 or _mod(s, 0.3) < 0.015):
-        rgb = _scaled(rgb, 0.75)
-    if z == bed:
-        for centre in track_centres:
-            if abs(r - centre) < 1.3 and _mod(s, 0.65) < 0.25:
-                rgb = _rgb(SLEEPER)
-            for rail in (centre - HALF_GAUGE, centre + HALF_GAUGE):
-                rgb = _blend(rgb, RAIL, _line(r - rail, 0.035, footprint))
-    if z == asphalt:
-        cover = 0.0
-        for j in range(len(line_pos)):
-            if abs(r - line_pos[j]) < half + footprint:
-                paint = _line(r - line_pos[j], half, footprint)
-                if line_dashed[j]:
-                    paint *= _line(_mod(s + dash_phase, period) - dash / 2, dash / 2,
-                                   footprint * 3.0 if footprint * 3.0 >= 0.01 else 0.01)
-                cover = cover if cover >= paint else paint
-        cover *= clip_scalar(np.float32(0.85) + np.float32(0.3) * grain, np.float32(0.0),
-                       np.float32(1.0))
-        rgb = _blend(rgb, MARKING, cover)
-        rf = rf * (1 - cover) + 0.65 * cover
-    return ((clip_scalar(rgb[0], 0.0, 1.0), clip_scalar(rgb[1], 0.0, 1.0), clip_scalar(rgb[2], 0.0, 1.0)),
-            clip_scalar(rf, 0.0, 0.99))
+    n = len(r)
+    albedo, refl = np.empty((n, 3)), np.empty(n)
+    for i in range(n):
+        ri, si, fi = r[i], s[i], footprint[i]
+        tex_u, tex_v = ri / 0.04 + off_u, si / 0.04 + off_v
+        grain = texel(NOISE_FINE, tex_u, tex_v)
+        coarse = texel(NOISE_COARSE, tex_u * 0.05, tex_v * 0.05)
+        z = 0  # np.searchsorted(edges, r): the edges left of r
+        while z < len(edges) and edges[z] < ri:
+            z += 1
+        rgb = _scaled((colour[z, 0], colour[z, 1], colour[z, 2]),
+                      1.0 + amp[z] * grain + amp_coarse[z] * coarse)
+        rf = refl0[z] + np.float32(0.05) * grain
+        # tyres polish two bands in every lane; paving stones have joints
+        if z == asphalt:
+            in_lane = _mod(ri, lw) / lw
+            if _between(in_lane, 0.2, 0.32) or _between(in_lane, 0.68, 0.8):
+                rgb = _scaled(rgb, 0.92)
+        if (z == walk_l or z == walk_r) and (_mod(ri, 0.3) < 0.015 or _mod(si, 0.3) < 0.015):
+            rgb = _scaled(rgb, 0.75)
+        if z == bed:
+            for c in range(len(track_centres)):
+                rgb = _track(rgb, ri, si, fi, track_centres[c])
+        if z == asphalt:
+            cover = 0.0
+            for j in range(len(line_pos)):
+                if abs(ri - line_pos[j]) < half + fi:
+                    paint = _line(ri - line_pos[j], half, fi)
+                    if line_dashed[j]:
+                        paint *= _line(_mod(si + dash_phase, period) - dash / 2, dash / 2,
+                                       fi * 3.0 if fi * 3.0 >= 0.01 else 0.01)
+                    cover = cover if cover >= paint else paint
+            cover *= clip_scalar(np.float32(0.85) + np.float32(0.3) * grain, np.float32(0.0),
+                                 np.float32(1.0))
+            rgb = _blend(rgb, MARKING, cover)
+            rf = rf * (1 - cover) + 0.65 * cover
+        albedo[i, 0] = clip_scalar(rgb[0], 0.0, 1.0)
+        albedo[i, 1] = clip_scalar(rgb[1], 0.0, 1.0)
+        albedo[i, 2] = clip_scalar(rgb[2], 0.0, 1.0)
+        refl[i] = clip_scalar(rf, 0.0, 0.99)
+    return albedo, refl
+
+
+@numba.njit(cache=True)
+def _track(rgb, r, s, footprint, centre):
+    """A tram track's sleepers and rails over the track bed."""
+    if abs(r - centre) < 1.3 and _mod(s, 0.65) < 0.25:
+        rgb = _rgb(SLEEPER)
+    for rail in (centre - HALF_GAUGE, centre + HALF_GAUGE):
+        rgb = _blend(rgb, RAIL, _line(r - rail, 0.035, footprint))
+    return rgb
 
 
 @numba.njit(cache=True)
