@@ -21,8 +21,6 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from cdr.io import file_identity
-
 #: how long before a computation its files must have been changed for its value to be kept
 SETTLED_NS = 2_000_000_000
 
@@ -37,6 +35,17 @@ def signature(path: str | os.PathLike) -> tuple | None:
     return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
 
 
+def signatures(paths) -> tuple:
+    return tuple(map(signature, paths))
+
+
+def settled(found: tuple, started: int) -> bool:
+    """Whether every file of the signatures `found` (None: missing) was last changed at
+    least SETTLED_NS before `started` (time.time_ns()), so a value computed from them since
+    can be kept."""
+    return all(s is None or s[4] < started - SETTLED_NS for s in found)
+
+
 def _always(value) -> bool:
     return True
 
@@ -48,33 +57,21 @@ class FileMemo:
 
     def __init__(self, max_entries: int | None = None):
         self.max_entries = max_entries
-        #: key -> (the files as strings, their signatures, the value)
+        #: key -> (the files' signatures, the value)
         self._entries: OrderedDict = OrderedDict()
 
     def get(self, key, paths: Iterable, compute: Callable, keep: Callable = _always):
         """The value kept under `key` when the files `paths` are unchanged since it was
         computed, else `compute()`, kept when `keep(value)` and the files had settled."""
-        files = tuple(map(str, paths))
-        return self.get_found(key, lambda: (files, None), lambda _: compute(), keep, files)
-
-    def get_found(self, key, find: Callable, compute: Callable, keep: Callable = _always,
-                  files: tuple | None = None):
-        """`get` for a value whose files are found by looking for them (which costs more than
-        a stat call each): `find()` returns (the files, what `compute` takes) and runs only
-        when the value is computed; a kept value's own files are the ones stat'ed."""
-        entry = self._entries.get(key)
-        if entry is not None and (files is None or entry[0] == files):
-            if tuple(map(signature, entry[0])) == entry[1]:
-                self._entries.move_to_end(key)
-                return entry[2]
         started = time.time_ns()
-        found, found_for = find()
-        found = tuple(map(str, found))
-        signatures = tuple(map(signature, found))
-        value = compute(found_for)
-        settled = all(s is None or s[4] < started - SETTLED_NS for s in signatures)
-        if keep(value) and settled:
-            self._entries[key] = (found, signatures, value)
+        found = signatures(paths)
+        entry = self._entries.get(key)
+        if entry is not None and entry[0] == found:
+            self._entries.move_to_end(key)
+            return entry[1]
+        value = compute()
+        if keep(value) and settled(found, started):
+            self._entries[key] = (found, value)
             self._entries.move_to_end(key)
             if self.max_entries is not None and len(self._entries) > self.max_entries:
                 self._entries.popitem(last=False)
@@ -83,14 +80,7 @@ class FileMemo:
         return value
 
 
-_TEXT_HASHES = FileMemo()
 _WHOLE_FOLDERS = FileMemo()
-
-
-def content_hash(path: str | os.PathLike) -> str | None:
-    """`file_identity(path, content=True)` (the content hash of a small input file, None when
-    it is missing), hashed once in this process while the file is unchanged."""
-    return _TEXT_HASHES.get(str(path), (path,), lambda: file_identity(path, content=True))
 
 
 def checked_whole(folder: Path, names: Iterable[str], manifest: str,

@@ -13,8 +13,8 @@ the identity of each file it is read from (size and modification time of images,
 Monodepth2 outputs; the content hash of the small text files: calibration, labels,
 detections). A changed, added or removed file gives a new key; the new table is assembled
 from the saved results of the unchanged frames, and only the frames whose inputs changed are
-read again. Within one process (a sweep's jobs) a text file unchanged since its last hash is
-not read again (`cdr.data.memo`)."""
+read again. Within one process (a sweep's jobs) a frame whose files are unchanged is not
+looked for or hashed again (`FrameInputs`)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ from cdr.data.cache import (
 )
 from cdr.data.crops import CropSpec
 from cdr.data.pool import map_frames
-from cdr.data.process import FrameResult, frame_inputs, process_frame
+from cdr.data.process import FrameInputs, FrameResult, process_frame
 from cdr.data.report import format_summary, frame_problems, report_reused, summary
 from cdr.data.spec import DataSpec
 from cdr.data.table import write_table
@@ -71,8 +71,7 @@ def prepare(spec: DataSpec, crop: CropSpec) -> Prepared:
     recorded when it was built included."""
     refs, list_report = layouts.list_frames(spec)
     settings = spec.settings_key()
-    text_hashes: dict = {}
-    inputs = [frame_inputs(spec, ref, text_hashes) for ref in refs]
+    inputs = list(map(FrameInputs(spec), refs))
     key = stable_hash({"settings": settings, "frames": inputs, "lists": list_report})
     data_dir = Path(spec.cache_dir) / spec.name
     table_dir = data_dir / f"table-{key}"

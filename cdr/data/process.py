@@ -1,11 +1,11 @@
 """One frame's processing, in a worker process: ground truth, boxes, baseline and crops of
-its objects (`process_frame`), and the identity of every file it reads (`frame_inputs`),
+its objects (`process_frame`), and the identity of every file it reads (`FrameInputs`),
 which keys its saved result."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -17,14 +17,15 @@ from cdr.data.boxes import Box, frame_boxes
 from cdr.data.crops import CropSpec, crop_frames
 from cdr.data.frame import Frame
 from cdr.data.lidar import band_mean, box_distance, lidar_pixels, non_finite_points
-from cdr.data.memo import FileMemo, content_hash
+from cdr.data.memo import settled, signatures
 from cdr.data.readers import read_image_rgb, read_velodyne
 from cdr.data.spec import DataSpec
 from cdr.errors import DataError
 from cdr.io import file_identity
 
-#: frames' inputs found in this process (`frame_inputs`)
-_FRAME_INPUTS = FileMemo()
+#: the frames' inputs found in this process (`FrameInputs`): (the spec's file settings,
+#: frame) -> (layout folders' signatures, files, their signatures, inputs)
+_FOUND: dict = {}
 
 
 @dataclass
@@ -74,16 +75,72 @@ def disparity_lookup(image_path: Path, frame_key: str, folder: str | None
     return None, looked_for
 
 
-def frame_inputs(spec: DataSpec, ref: layouts.FrameRef, text_hashes: dict) -> dict:
-    """What a frame's result depends on besides the settings: its role and the identity of
-    every file `process_frame` reads (None for a missing one, so adding it is a change too).
-    Stat calls, and a hash of each small text file (`text_hashes` keeps those of files
-    shared by frames, e.g. a raw drive day's calibration). Within one process a frame whose
-    files (`frame_sources`) are all unchanged gets the inputs found before: a stat call per
-    file, without looking for the files again."""
-    key = (spec.root, spec.layout, spec.boxes, spec.detections, spec.disparities, ref)
-    return _FRAME_INPUTS.get_found(key, partial(_found_sources, spec, ref),
-                                   partial(_inputs, spec, ref, text_hashes))
+class FrameInputs:
+    """What each frame's result depends on besides the settings, for one preparation of a
+    data set: its role and the identity of every file `process_frame` reads (None for a
+    missing one, so adding it is a change too). A stat call per file, and a hash of each
+    small text file (those shared by frames, e.g. a raw drive day's calibration, once).
+
+    Within one process a frame whose files (`frame_sources`) all have the signatures they
+    had when its inputs were found (cdr.data.memo) gets those inputs again, without looking
+    for its files or hashing them again; the layout's folders, which decide where the files
+    are looked for, are stat'ed once per preparation."""
+
+    def __init__(self, spec: DataSpec):
+        self.spec = spec
+        self.text_hashes: dict[Path, str | None] = {}
+        #: (layout, root) -> the signatures of its layout folders
+        self.folders: dict[tuple[str, str], tuple] = {}
+
+    def __call__(self, ref: layouts.FrameRef) -> dict:
+        spec = self.spec
+        key = (spec.root, spec.layout, spec.boxes, spec.detections, spec.disparities, ref)
+        folders = self._layout_folders(ref)
+        found = _FOUND.get(key)
+        if found is not None and found[0] == folders and signatures(found[1]) == found[2]:
+            return found[3]
+        started = time.time_ns()
+        sources = frame_sources(spec, ref)
+        files = tuple(str(path) for role, value in sources.items() if role != "disparity"
+                      for path in (value if isinstance(value, list) else [value])
+                      if path is not None)
+        stats = signatures(files)
+        inputs = self._inputs(ref, sources, dict(zip(files, stats)))
+        if settled(folders + stats, started):
+            _FOUND[key] = (folders, files, stats, inputs)
+        else:
+            _FOUND.pop(key, None)
+        return inputs
+
+    def _layout_folders(self, ref: layouts.FrameRef) -> tuple:
+        where = (ref.layout, ref.root)
+        if where not in self.folders:
+            self.folders[where] = signatures(layouts.layout_folders(ref))
+        return self.folders[where]
+
+    def _inputs(self, ref: layouts.FrameRef, sources: dict, stats: dict) -> dict:
+        def stat(path: Path | None):  # file_identity, from the signature taken
+            sig = None if path is None else stats[str(path)]
+            return None if sig is None else (path.name, sig[2], sig[3])
+
+        def text(path: Path | None):
+            if path is None:
+                return None
+            if path not in self.text_hashes:
+                self.text_hashes[path] = file_identity(path, content=True)
+            return self.text_hashes[path]
+
+        identity = {"image": stat(sources["image"]), "velodyne": stat(sources["velodyne"]),
+                    "calib": [text(p) for p in sources["calib"]]}
+        if ref.images:  # two images: left out while it lasts, and removing one is a change
+            identity["images"] = [stat(path) for path in sources["images"]]
+        if self.spec.boxes == "labels":
+            identity["label"] = text(sources["label"])
+        else:
+            identity["detections"] = text(sources["detections"])
+        if self.spec.disparities:
+            identity["disparity"] = stat(sources["disparity"])
+        return {"frame": [ref.frame_key, ref.source_split, ref.split], "files": identity}
 
 
 def frame_sources(spec: DataSpec, ref: layouts.FrameRef) -> dict:
@@ -103,38 +160,6 @@ def frame_sources(spec: DataSpec, ref: layouts.FrameRef) -> dict:
         sources["disparity"], sources["disparity_candidates"] = disparity_lookup(
             image, ref.frame_key, spec.disparities)
     return sources
-
-
-def _found_sources(spec: DataSpec, ref: layouts.FrameRef) -> tuple[list[Path], dict]:
-    """The files a frame's inputs depend on, with the folders that decided where they were
-    looked for, and the sources by role."""
-    sources = frame_sources(spec, ref)
-    paths = [path for role, value in sources.items() if role != "disparity"
-             for path in (value if isinstance(value, list) else [value]) if path is not None]
-    return paths + layouts.layout_folders(ref), sources
-
-
-def _inputs(spec: DataSpec, ref: layouts.FrameRef, text_hashes: dict, sources: dict) -> dict:
-    def text(path: Path | None):
-        if path is None:
-            return None
-        if path not in text_hashes:
-            text_hashes[path] = content_hash(path)
-        return text_hashes[path]
-
-    identity = {"image": file_identity(sources["image"]),
-                "velodyne": file_identity(sources["velodyne"]),
-                "calib": [text(p) for p in sources["calib"]]}
-    if ref.images:  # two images: left out while it lasts, and removing one is a change
-        identity["images"] = [file_identity(path) for path in sources["images"]]
-    if spec.boxes == "labels":
-        identity["label"] = text(sources["label"])
-    else:
-        identity["detections"] = text(sources["detections"])
-    if spec.disparities:
-        disparity = sources["disparity"]
-        identity["disparity"] = file_identity(disparity) if disparity else None
-    return {"frame": [ref.frame_key, ref.source_split, ref.split], "files": identity}
 
 
 def check_image_fits_calibration(frame: Frame, width: int, height: int) -> None:

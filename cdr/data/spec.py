@@ -1,5 +1,5 @@
 """The data spec: everything preparation depends on, and the hash of its settings that keys
-the object table's cache (with the frames' own inputs, `cdr.data.process.frame_inputs`)."""
+the object table's cache (with the frames' own inputs, `cdr.data.process.FrameInputs`)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,8 @@ from pathlib import Path
 from cdr.data import layouts
 from cdr.data.boxes import DEFAULT_CONF_THRESHOLD
 from cdr.data.lidar import DEPTH_VALUES, MARGIN, MAX_DEPTH, MIN_DEPTH
-from cdr.data.memo import content_hash
 from cdr.errors import check_choice
-from cdr.io import stable_hash
+from cdr.io import file_hash, stable_hash
 
 #: in every table's key: bumping it rebuilds the tables made by older content rules
 TABLE_CODE_VERSION = 2
@@ -53,8 +52,8 @@ class DataSpec:
 
     def settings_key(self) -> str:
         """Hash of the settings a frame's result depends on, and of the split lists' contents
-        (the frames and their files are keyed per frame: `frame_inputs`)."""
-        lists = {kind: [(str(p), content_hash(p)) for p in paths]
+        (the frames and their files are keyed per frame: `FrameInputs`)."""
+        lists = {kind: [(str(p), file_hash(p) if Path(p).is_file() else None) for p in paths]
                  for kind, paths in (("pool", self.pool_lists), ("test", self.test_lists))}
         return stable_hash({
             "root": str(Path(self.root).resolve()), "layout": self.layout, "boxes": self.boxes,
