@@ -290,6 +290,9 @@ def test_a_name_too_long_for_the_file_system(tmp_path, test_cache):
 
 CTRL_C = """
 import os, signal, sys
+# Ctrl-C as a terminal delivers it: a process started in the background by a shell (CI, `&`)
+# inherits SIGINT ignored, and Python then never raises KeyboardInterrupt
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import cdr.data.prepare as prep
 from cdr.data.crops import CropSpec
 from cdr.errors import one_line_errors
