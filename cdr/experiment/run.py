@@ -63,7 +63,7 @@ def features(spec: RunSpec, prepared: Prepared, net) -> FeatureStore:
 def prepare_caches(cfg: DictConfig) -> None:
     """Every cache a job of this config reads: the prepared data and, on the fast path, the
     feature store (its key does not depend on the class weights: uniform ones here)."""
-    spec = RunSpec.from_config(cfg)
+    spec = RunSpec.from_config(cfg, job=False)
     prepared = prepare_data(spec.prepare)
     if spec.fast_path:
         # seeded as train() seeds before it builds the model: a random-init backbone gets the

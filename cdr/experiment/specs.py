@@ -245,7 +245,8 @@ class RunSpec:
     sampling: SamplingSpec
     module: ModuleSpec
     datamodule: DataModuleSpec
-    job: JobSpec
+    #: None for a spec of the caches alone (`from_config(cfg, job=False)`)
+    job: JobSpec | None
     #: run seed (model init, sampling draws, epoch order, augmentation) and class-weight β
     seed: int
     beta: float
@@ -261,8 +262,10 @@ class RunSpec:
         return self.prepare.crop
 
     @classmethod
-    def from_config(cls, cfg: DictConfig) -> RunSpec:
-        """Check every setting that can be checked without the data; raise ConfigError."""
+    def from_config(cls, cfg: DictConfig, job: bool = True) -> RunSpec:
+        """Check every setting that can be checked without the data; raise ConfigError.
+        `job=False`: the settings of what the job computes, without where it writes (a
+        multirun prepares its jobs' caches before any job, and so any output folder, exists)."""
         protocol = protocol_spec(cfg.protocol)
         prepare = DataSettings.from_config(cfg, crop_spec(cfg.crop, protocol))
         sampling = sampling_spec(cfg.sampling)
@@ -274,7 +277,7 @@ class RunSpec:
             raise ConfigError(f"beta: must be in [0, 1), got {cfg.beta}")
         module = ModuleSpec.from_config(cfg, protocol, prepare.crop)
         datamodule = DataModuleSpec.from_config(cfg)
-        job = JobSpec.from_config(cfg)
+        job = JobSpec.from_config(cfg) if job else None
         aug_views = number(cfg.aug_views, "aug_views", int)
         if aug_views < 1:
             raise ConfigError(f"aug_views: must be >= 1, got {cfg.aug_views}")

@@ -43,6 +43,8 @@ def sweep_folder(tmp_path: Path, task: str) -> Path:
 def test_a_sweep_ends_in_figures_and_a_table(tmp_path, test_cache):
     proc = train_cli(["-m", "loss=wkld,mse", *TINY_RUN], tmp_path, test_cache)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # the caches the jobs share were prepared once, before the jobs (PrepareBeforeFanOut)
+    assert "before the jobs failed" not in proc.stdout + proc.stderr
     folder = sweep_folder(tmp_path, "demo_convnext")
     for name in ("classwise.png", "distancewise.png", "sweep_results.csv", "sweep_results.md"):
         assert (folder / name).stat().st_size > 0
