@@ -16,6 +16,7 @@ import numpy as np
 
 from cdr.synthetic.camera import camera
 from cdr.synthetic.geometry import all_box_corners
+from cdr.synthetic.heap import keep_freed_memory
 from cdr.synthetic.raycast import (
     SKY,
     Caster,
@@ -52,7 +53,11 @@ class Rendered:
     views: list[ObjectView]
 
 
-@numba.njit(cache=True)
+# compiled as the module is imported (an explicit signature): the worker pool's server
+# imports the generator before it forks the workers, so they start with numba's compiler
+# ready (a quarter of a second each otherwise)
+@numba.njit("float32[:, ::1](int32[:, ::1], float64[:, ::1], float32[:, ::1], float32)",
+            cache=True)
 def _haze_exponent(ident, depth, ray_scale, rate):
     """The exponent of the air's transmittance: -(ray length) / visibility, in float32 (the
     sky: 0, its colour is the haze's)."""
@@ -66,6 +71,7 @@ def _haze_exponent(ident, depth, ray_scale, rate):
 
 
 def render(scene: Scene, p, rng: np.random.Generator) -> Rendered:
+    keep_freed_memory()
     rig, light = scene.rig, scene.light
     H, W = rig.height, rig.width
     cast = Caster(scene)
@@ -86,33 +92,60 @@ def render(scene: Scene, p, rng: np.random.Generator) -> Rendered:
                     views=views)
 
 
+#: the boxes an ObjectView keeps, by part role (None: every part)
+VIEW_BOXES = (("all", None), ("vehicle", ROLE_CODES["vehicle"]), ("rider", ROLE_CODES["rider"]))
+
+
 def _object_views(scene: Scene, ident, silhouettes: Silhouettes) -> list[ObjectView]:
+    roles = np.array([-1 if role is None else role for _, role in VIEW_BOXES], dtype=np.int64)
+    counts, boxes, sil_counts, sil_boxes = _view_boxes(
+        ident, scene.part_obj, scene.part_role, roles, silhouettes.rect, silhouettes.offset,
+        silhouettes.mask)
     views = []
-    role = scene.part_role
-    for o, obj in enumerate(scene.objects):
-        u0, u1, v0, v1 = (int(x) for x in silhouettes.rect[o])
+    for o in range(len(scene.objects)):
+        u0, u1 = silhouettes.rect[o, :2]
         if u1 <= u0:
             views.append(ObjectView(0, 0, {}))
             continue
-        win = ident[v0:v1, u0:u1]
-        parts = np.array(obj.parts)
-        boxes = {}
-        visible = 0
-        for name, sel in (("all", parts), ("vehicle", parts[role[parts] == ROLE_CODES["vehicle"]]),
-                          ("rider", parts[role[parts] == ROLE_CODES["rider"]])):
-            if len(sel) == 0:
-                continue
-            m = np.isin(win, sel)
-            if name == "all":
-                visible = int(m.sum())
-            if m.any():
-                ys, xs = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
-                boxes[name] = (u0 + xs[0], v0 + ys[0], u0 + xs[-1] + 1, v0 + ys[-1] + 1)
-        sil = silhouettes.of(o)
-        rows, cols = np.nonzero(sil.any(axis=1))[0], np.nonzero(sil.any(axis=0))[0]
-        box = None if not len(rows) else (u0 + cols[0] - 0.5, v0 + rows[0] - 0.5,
-                                          u0 + cols[-1] + 0.5, v0 + rows[-1] + 0.5)
-        views.append(ObjectView(int(sil.sum()), visible, boxes, box))
+        found = {name: tuple(boxes[o, i]) for i, (name, _) in enumerate(VIEW_BOXES)
+                 if counts[o, i]}
+        x1, y1, x2, y2 = sil_boxes[o]
+        box = (x1 - 0.5, y1 - 0.5, x2 + 0.5, y2 + 0.5) if sil_counts[o] else None
+        views.append(ObjectView(int(sil_counts[o]), int(counts[o, 0]), found, box))
     return views
 
 
+@numba.njit(cache=True)
+def _view_boxes(ident, part_obj, part_role, roles, rect, offset, mask):
+    """Per agent: the pixels where its parts (of each role in `roles`, -1: any) are the
+    nearest surface, and their tight boxes (x1, y1, x2, y2, pixel edges); the pixels of its
+    silhouette and their box of pixel centres (x1, y1, x2, y2)."""
+    objects = len(rect)
+    counts = np.zeros((objects, len(roles)), dtype=np.int64)
+    boxes = np.zeros((objects, len(roles), 4), dtype=np.int64)
+    sil_counts = np.zeros(objects, dtype=np.int64)
+    sil_boxes = np.zeros((objects, 4), dtype=np.int64)
+    for o in range(objects):
+        u0, u1, v0, v1 = rect[o, 0], rect[o, 1], rect[o, 2], rect[o, 3]
+        for v in range(v0, v1):
+            for u in range(u0, u1):
+                if mask[offset[o] + (v - v0) * (u1 - u0) + (u - u0)]:
+                    _grow(sil_boxes[o], sil_counts[o] == 0, u, v, u, v)
+                    sil_counts[o] += 1
+                k = ident[v, u]
+                if k < 0 or part_obj[k] != o:
+                    continue
+                for i in range(len(roles)):
+                    if roles[i] < 0 or part_role[k] == roles[i]:
+                        _grow(boxes[o, i], counts[o, i] == 0, u, v, u + 1, v + 1)
+                        counts[o, i] += 1
+    return counts, boxes, sil_counts, sil_boxes
+
+
+@numba.njit(cache=True)
+def _grow(box, first, x1, y1, x2, y2):
+    if first:
+        box[0], box[1], box[2], box[3] = x1, y1, x2, y2
+    else:
+        box[0], box[1] = min(box[0], x1), min(box[1], y1)
+        box[2], box[3] = max(box[2], x2), max(box[3], y2)

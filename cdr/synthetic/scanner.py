@@ -56,9 +56,13 @@ def _angular_windows(corners_velo: np.ndarray, az: np.ndarray, elev: np.ndarray)
     around = rho_c <= reach  # the box stands around the sensor's axis: every column
     az_c = np.array([math.atan2(y, x) for x, y in centre])
     delta = np.angle(np.exp(1j * (np.arctan2(xy[..., 1], xy[..., 0]) - az_c[:, None])))
-    lo, hi = delta.min(axis=1), delta.max(axis=1)
-    rel = np.angle(np.exp(1j * (az[None, :] - az_c[:, None])))
-    cols = around[:, None] | ((rel >= (lo - 1e-9)[:, None]) & (rel <= (hi + 1e-9)[:, None]))
+    lo, hi = delta.min(axis=1) - 1e-9, delta.max(axis=1) + 1e-9
+    # the columns whose wrapped azimuth rel = angle(exp(i (az - az_c))) lies in lo..hi: from
+    # az - az_c wrapped by 2 pi, numpy's rel only where that is within 1e-9 of an edge
+    cols, boxes, columns = _column_windows(az, az_c, lo, hi, around)
+    if len(boxes):
+        rel = np.angle(np.exp(1j * (az[columns] - az_c[boxes])))
+        cols[boxes, columns] = (rel >= lo[boxes]) & (rel <= hi[boxes])
     rho_min = np.where(around, 0.05, np.maximum(rho_c - reach, 0.05))
     rho_max = rho_c + reach
     z_lo, z_hi = corners_velo[..., 2].min(axis=1), corners_velo[..., 2].max(axis=1)
@@ -68,6 +72,33 @@ def _angular_windows(corners_velo: np.ndarray, az: np.ndarray, elev: np.ndarray)
                        for z, r_min, r_max in zip(z_lo, rho_min, rho_max)])
     beams = (elev[None, :] <= (top + 1e-9)[:, None]) & (elev[None, :] >= (bottom - 1e-9)[:, None])
     return cols, beams
+
+
+@numba.njit(cache=True)
+def _column_windows(az, az_c, lo, hi, around):
+    """(K, columns) flags lo[k] <= wrap(az - az_c[k]) <= hi[k] (every column where around),
+    and the (box, column) pairs too near an edge or the wrap at +-pi to tell without numpy's
+    own wrap (1e-9; numpy's and this wrap differ by a few 1e-16)."""
+    K, C = len(az_c), len(az)
+    cols = np.zeros((K, C), dtype=np.bool_)
+    unsure_k, unsure_c = np.empty(K * C, dtype=np.int64), np.empty(K * C, dtype=np.int64)
+    m = 0
+    for k in range(K):
+        for c in range(C):
+            if around[k]:
+                cols[k, c] = True
+                continue
+            rel = az[c] - az_c[k]
+            if rel > np.pi:
+                rel -= 2 * np.pi
+            elif rel < -np.pi:
+                rel += 2 * np.pi
+            if (abs(rel - lo[k]) < 1e-9 or abs(rel - hi[k]) < 1e-9
+                    or abs(rel) > np.pi - 1e-9):
+                unsure_k[m], unsure_c[m], m = k, c, m + 1
+            else:
+                cols[k, c] = rel >= lo[k] and rel <= hi[k]
+    return cols, unsure_k[:m], unsure_c[:m]
 
 
 def _returns(scene: Scene, X: np.ndarray, dirs_ref: np.ndarray, part: np.ndarray,
@@ -215,7 +246,8 @@ def _gather_hits(best, best_part, best_axis, d, dv, max_range):
         for c in range(C):
             count += best[b, c] <= max_range
     beam_of, col_of = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
-    t, part, axis = np.empty(count), np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    t = np.empty(count)
+    part, axis = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
     dirs_ref, dirs_velo = np.empty((count, 3)), np.empty((count, 3))
     i = 0
     for b in range(B):
@@ -223,7 +255,8 @@ def _gather_hits(best, best_part, best_axis, d, dv, max_range):
             if best[b, c] <= max_range:
                 beam_of[i], col_of[i], t[i] = b, c, best[b, c]
                 part[i], axis[i] = best_part[b, c], best_axis[b, c]
-                dirs_ref[i], dirs_velo[i] = d[b, c], dv[b, c]
+                for j in range(3):
+                    dirs_ref[i, j], dirs_velo[i, j] = d[b, c, j], dv[b, c, j]
                 i += 1
     return beam_of, col_of, t, part, axis, dirs_ref, dirs_velo
 
@@ -247,22 +280,37 @@ def _in_image(points, origin, rotation, cam_centre, K, width, height):
     return points[keep].astype(np.float32)
 
 
+@numba.njit(cache=True)
+def _rays(cos_elev, sin_elev, cos_az, sin_az, rotation, n, height):
+    """(beams, columns, 3) ray directions in velodyne and in reference coordinates
+    (rotation @ each, numpy's dv @ rotation.T), and the distance to the ground along each
+    (inf: the ray does not go down)."""
+    B, C = len(cos_elev), len(cos_az)
+    dv, d, ground = np.empty((B, C, 3)), np.empty((B, C, 3)), np.empty((B, C))
+    for b in range(B):
+        for c in range(C):
+            x, y, z = cos_elev[b] * cos_az[c], cos_elev[b] * sin_az[c], sin_elev[b]
+            dv[b, c, 0], dv[b, c, 1], dv[b, c, 2] = x, y, z
+            for j in range(3):
+                r0, r1, r2 = rotation[j, 0], rotation[j, 1], rotation[j, 2]
+                # a beam's columns are the rows of one product: a vector's when alone
+                d[b, c, j] = gemm3(x, y, z, r0, r1, r2) if C >= 2 else gemv3(r0, r1, r2, x, y, z)
+            denom = row_dot(d[b, c, 0], d[b, c, 1], d[b, c, 2], n[0], n[1], n[2], C)
+            ground[b, c] = height / denom if denom > 1e-9 else np.inf
+    return dv, d, ground
+
+
 def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     """(N, 4) float32 velodyne points (x, y, z, reflectance)."""
     lp = p.lidar
     rig = scene.rig
     elev = beam_elevations(lp)
     az = _azimuths(scene, lp)
-    ce, se = np.cos(elev)[:, None], np.sin(elev)[:, None]
-    dv = np.stack([ce * np.cos(az)[None, :], ce * np.sin(az)[None, :],
-                   np.broadcast_to(se, (len(elev), len(az)))], axis=-1)  # (beams, cols, 3)
-    d = dv @ rig.velo_rotation.T  # reference coordinates
     origin = rig.velo_origin
     n = rig.ground_normal
-    denom = d @ n
     height = rig.cam_height - n @ origin
-    with np.errstate(divide="ignore"):
-        best = np.where(denom > 1e-9, height / denom, np.inf)
+    dv, d, best = _rays(np.cos(elev), np.sin(elev), np.cos(az), np.sin(az),
+                        rig.velo_rotation, n, height)
     corners = (all_box_corners(scene.part_lo, scene.part_hi, scene.part_ry, scene.part_loc)
                - origin) @ rig.velo_rotation
     # boxes beyond the range, or (in the camera's view only) wholly behind the sensor

@@ -6,8 +6,8 @@ The per-point work is compiled (numba): one pass over the points, with the arith
 array code it replaces, operation for operation and in the same precision (float32 where a
 Python float met the float32 texture, as numpy computes it), so every frame keeps its bits.
 Only operations that round the same everywhere: + - * /, sqrt, floor, fmod, comparisons (no
-fused multiply-adds: numba does not contract without fastmath), and hypot, which calls the C
-library as numpy does. numpy's own power and exp stay numpy calls; the sensors' matrix
+fused multiply-adds but an exact one in fmod: numba does not contract without fastmath), and
+hypot, which calls the C library as numpy does. numpy's own power and exp stay numpy calls; the sensors' matrix
 products are rounded as numpy's (products.py)."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from cdr.synthetic.products import fma
 from cdr.synthetic.shapes import Material, srgb_to_linear
 
 TEXTURE_SIZE = 256
@@ -50,10 +51,21 @@ def clip_scalar(x, lo, hi):
     return x if x < hi else hi
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _fmod(a, b):
+    """C's fmod, exact: a - n·b for n = trunc(a / b), in one rounding (the remainder is a
+    double, so that is it whenever n is the quotient's integer part, which the remainder's
+    sign and size tell); the C library's loop only where n is off (a rounded quotient)."""
+    r = fma(-np.trunc(a / b), b, a)
+    if (r >= 0.0 if a >= 0.0 else r <= 0.0) and abs(r) < abs(b):
+        return r if r != 0.0 else np.copysign(0.0, a)
+    return np.fmod(a, b)
+
+
 @numba.njit(cache=True)
 def _mod(a, b):
     """np.mod of one float: the remainder with the divisor's sign (numpy's npy_divmod)."""
-    m = np.fmod(a, b)
+    m = _fmod(a, b)
     if m != 0.0:
         if (b < 0) != (m < 0):
             m += b
