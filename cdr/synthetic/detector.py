@@ -16,6 +16,7 @@ import numpy as np
 
 from cdr.classes import CLASS_NAMES, CLASS_TO_COCO
 from cdr.synthetic.render import ObjectView
+from cdr.synthetic.rig import choose, cumulative
 from cdr.synthetic.scene import Scene
 
 COCO_ID = {name: CLASS_TO_COCO[c] for c, name in enumerate(CLASS_NAMES)}
@@ -70,8 +71,7 @@ def detect(scene: Scene, views: list[ObjectView], p, rng: np.random.Generator
         visible = view.visible_px / max(view.silhouette_px, 1)
         confusion = dp.confusion[obj.type]
         names = list(confusion)
-        w = np.array([confusion[k] for k in names])
-        coco = COCO_ID[names[rng.choice(len(names), p=w / w.sum())]]
+        coco = COCO_ID[names[choose(rng, cumulative([confusion[k] for k in names]))]]
         targets = [(coco, view.boxes.get("vehicle", view.boxes["all"]))]
         if "rider" in view.boxes and rng.random() < dp.rider_probability:
             targets.append((COCO_ID["person"], view.boxes["rider"]))

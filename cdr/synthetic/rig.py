@@ -4,6 +4,7 @@ sky, drawn from the parameters."""
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -13,9 +14,28 @@ import numpy as np
 VELO_AXES = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 
+def clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float (x where it equals a bound; a nan stays nan)."""
+    return min(max(x, lo), hi)
+
+
 def draw(rng: np.random.Generator, spec) -> float:
     """A value of a {mean, sd, min, max} parameter: normal, clipped."""
-    return float(np.clip(rng.normal(spec.mean, spec.sd), spec.min, spec.max))
+    return float(clip(rng.normal(spec.mean, spec.sd), spec.min, spec.max))
+
+
+def cumulative(weights) -> list[float]:
+    """The cumulative distribution that rng.choice(n, p=w / w.sum()) bisects, for choose."""
+    w = np.asarray(weights, dtype=np.float64)
+    cdf = (w / w.sum()).cumsum()
+    cdf /= cdf[-1]
+    return cdf.tolist()
+
+
+def choose(rng: np.random.Generator, cdf: list[float]) -> int:
+    """rng.choice(len(cdf), p=...) for the distribution `cdf` (cumulative): numpy's one
+    uniform draw, bisected, without its per-call checks of p."""
+    return bisect.bisect_right(cdf, rng.random())
 
 
 def uniform(rng: np.random.Generator, pair) -> float:

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdr.synthetic.rig import Rig, uniform
-from cdr.synthetic.shapes import roadside_parts, srgb_to_linear
+from cdr.synthetic.rig import Rig, choose, clip, cumulative, uniform
+from cdr.synthetic.shapes import linear_colour, roadside_parts, srgb_to_linear
 
 
 @dataclass(frozen=True)
@@ -91,10 +91,10 @@ def sample_road(p, rng: np.random.Generator, needs_track: bool) -> Road:
     track = needs_track or rng.random() < rp.track_probability
     grassy = rng.random() < 0.5
     layouts = list(rp.parking_layouts)
-    layout_weights = np.array([rp.parking_layouts[k] for k in layouts])
+    layout_cdf = cumulative([rp.parking_layouts[k] for k in layouts])
     strips = []
     for _ in ("left", "right"):
-        layout = layouts[rng.choice(len(layouts), p=layout_weights / layout_weights.sum())]
+        layout = layouts[choose(rng, layout_cdf)]
         # bays for angled or perpendicular parking are a car's length deep
         width = uniform(rng, rp.parking_width_m if layout == "parallel" else rp.bay_depth_m)
         strips.append((width if rng.random() < rp.parking_probability else 0.0, layout))
@@ -102,8 +102,8 @@ def sample_road(p, rng: np.random.Generator, needs_track: bool) -> Road:
     return Road(
         lane_width=lw, lanes_same=lanes_same, lanes_oncoming=lanes_oncoming,
         r_cam=(ego + 0.5) * lw + rng.normal(0.0, rp.ego_offset_sd_m),
-        curvature=float(np.clip(rng.normal(0.0, rp.curvature_sd_per_m),
-                                -rp.curvature_max_per_m, rp.curvature_max_per_m)),
+        curvature=float(clip(rng.normal(0.0, rp.curvature_sd_per_m),
+                             -rp.curvature_max_per_m, rp.curvature_max_per_m)),
         parking_left=strips[0][0], parking_right=strips[1][0],
         parking_layout_left=strips[0][1], parking_layout_right=strips[1][1],
         track_width=TRACK_SPACING * int(rng.integers(1, 3)) if track else 0.0,
@@ -114,7 +114,7 @@ def sample_road(p, rng: np.random.Generator, needs_track: bool) -> Road:
         centre_solid=bool(rng.random() < 0.4), asphalt=asphalt,
         sidewalk=srgb_to_linear(rng.uniform(120, 175) * np.array([1.0, 0.97, 0.92])
                                  * np.exp(rng.normal(0, 0.03, 3))),
-        verge=srgb_to_linear((70, 95, 45) if grassy else (125, 115, 100)) * np.exp(
+        verge=linear_colour((70, 95, 45) if grassy else (125, 115, 100)) * np.exp(
             rng.normal(0, 0.05, 3)),
         tex_offset=tuple(rng.uniform(0, 1000, 2)))
 
@@ -125,8 +125,10 @@ def pose(rig: Rig, road: Road, r: float, s: float, heading: float, absolute: boo
     points `heading` radians right of the road's direction (or of straight ahead)."""
     a, b = road.to_ground(r, s)
     theta = heading if absolute else math.atan(road.curvature * s) + heading
-    front = math.sin(theta) * rig.e1 + math.cos(theta) * rig.e2
-    return rig.ground_point(a, b), math.atan2(-front[2], front[0])
+    # the front's x and z: math.sin(theta) * e1 + math.cos(theta) * e2, entry by entry
+    front_x = math.sin(theta) * rig.e1[0] + math.cos(theta) * rig.e2[0]
+    front_z = math.sin(theta) * rig.e1[2] + math.cos(theta) * rig.e2[2]
+    return rig.ground_point(a, b), math.atan2(-front_z, front_x)
 
 
 def roadside(p, rig: Rig, road: Road, rng: np.random.Generator):
@@ -134,7 +136,7 @@ def roadside(p, rig: Rig, road: Road, rng: np.random.Generator):
     kerb, and a far backdrop across the view."""
     rs = p.roadside
     kinds = list(rs.kinds)
-    kw = np.array([rs.kinds[k] for k in kinds])
+    kind_cdf = cumulative([rs.kinds[k] for k in kinds])
     out = []
     for side in (-1, 1):
         # the outer edge of the sidewalk; blocks face the road (local z points outwards)
@@ -143,7 +145,7 @@ def roadside(p, rig: Rig, road: Road, rng: np.random.Generator):
         heading = math.pi if side > 0 else 0.0
         s = rs.extent_m[0] - rng.uniform(0, 10)
         while s < rs.extent_m[1]:
-            kind = kinds[rng.choice(len(kinds), p=kw / kw.sum())]
+            kind = kinds[choose(rng, kind_cdf)]
             length = uniform(rng, rs.block_length_m)
             if kind != "open":
                 setback = uniform(rng, rs.setback_m)

@@ -15,7 +15,16 @@ from functools import cached_property
 import numpy as np
 
 from cdr.synthetic.geometry import box_corners, label_box_extents
-from cdr.synthetic.rig import Light, Rig, sample_light, sample_rig, uniform
+from cdr.synthetic.rig import (
+    Light,
+    Rig,
+    choose,
+    clip,
+    cumulative,
+    sample_light,
+    sample_rig,
+    uniform,
+)
 from cdr.synthetic.road import Road, pose, roadside, sample_road
 from cdr.synthetic.shapes import Material, Part, agent_parts
 from cdr.synthetic.surface import MaterialTable
@@ -70,7 +79,7 @@ def _dims(rng: np.random.Generator, row, rho: float) -> tuple[float, float, floa
     out = []
     for spec in (row.h, row.w, row.l):
         z = rho * common + math.sqrt(1.0 - rho * rho) * rng.normal()
-        out.append(float(np.clip(spec.mean + spec.sd * z, spec.min, spec.max)))
+        out.append(float(clip(spec.mean + spec.sd * z, spec.min, spec.max)))
     return tuple(out)
 
 
@@ -164,6 +173,11 @@ def _overlaps(box, boxes) -> bool:
                for b in boxes)
 
 
+def _zone_choice(row) -> tuple[list[str], list[float]]:
+    names = list(row.zones)
+    return names, cumulative([row.zones[z] for z in names])
+
+
 def sample_scene(p, rng: np.random.Generator) -> Scene:
     """A complete random scene from the checked parameters `p`."""
     rig = sample_rig(p, rng)
@@ -179,12 +193,13 @@ def sample_scene(p, rng: np.random.Generator) -> Scene:
     objects: list[SceneObject] = []
     # the ego car: nothing may stand on it
     taken = [(road.r_cam - 1.1, road.r_cam + 1.1, -4.0, 2.2)]
+    # each type's zones and their weights' distribution (rng.choice's)
+    zones = {kind: _zone_choice(op.types[kind]) for kind in set(kinds)}
     for kind in kinds:
         row = op.types[kind]
+        zone_names, zone_cdf = zones[kind]
         for _ in range(op.placement_tries):
-            zone_names = list(row.zones)
-            zw = np.array([row.zones[z] for z in zone_names])
-            zone = zone_names[rng.choice(len(zone_names), p=zw / zw.sum())]
+            zone = zone_names[choose(rng, zone_cdf)]
             where = _zone_position(zone, road, rng, row.distance_m, op.distance_power)
             if where is None:
                 continue

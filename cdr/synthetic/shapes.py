@@ -9,14 +9,25 @@ names a class."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from cdr.synthetic.rig import choose, clip, cumulative
 
 
 def srgb_to_linear(rgb255) -> np.ndarray:
     c = np.asarray(rgb255, dtype=np.float64) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+@functools.cache
+def linear_colour(rgb255: tuple) -> np.ndarray:
+    """srgb_to_linear of a fixed colour, computed once (read-only)."""
+    out = srgb_to_linear(rgb255)
+    out.flags.writeable = False
+    return out
 
 
 #: (sRGB colour, weight). Car colours roughly as registered in Germany; people wear clothing
@@ -53,7 +64,7 @@ class Material:
     colour (glass, windows, hair, rim)."""
     pattern: str
     colour: tuple
-    colour2: tuple = tuple(srgb_to_linear(GLASS))
+    colour2: tuple = tuple(linear_colour(GLASS))
     #: texture contrast and scale (metres per texel)
     tex_amp: float = 0.04
     tex_scale: float = 0.05
@@ -73,20 +84,25 @@ class Part:
     role: str = "vehicle"
 
 
+#: each palette's colours and their weights' distribution (rng.choice's)
+_PALETTE_CHOICE = {name: ([c for c, _ in entries], cumulative([w for _, w in entries]))
+                   for name, entries in PALETTES.items()}
+
+
 def pick_colour(rng: np.random.Generator, palette: str, jitter: float = 0.08) -> np.ndarray:
-    colours, w = zip(*PALETTES[palette])
-    w = np.asarray(w) / np.sum(w)
-    base = srgb_to_linear(colours[rng.choice(len(colours), p=w)])
+    colours, cdf = _PALETTE_CHOICE[palette]
+    base = linear_colour(colours[choose(rng, cdf)])
     return np.clip(base * np.exp(rng.normal(0.0, jitter, 3)), 0.0, 1.0)
 
 
 def _pick(rng, table) -> np.ndarray:
-    return np.clip(srgb_to_linear(table[rng.integers(len(table))]) * np.exp(
+    return np.clip(linear_colour(table[rng.integers(len(table))]) * np.exp(
         rng.normal(0.0, 0.06, 3)), 0.0, 1.0)
 
 
 def _offset(rng) -> tuple:
-    return tuple(rng.uniform(0.0, 1000.0, 2))
+    # the two draws of rng.uniform(0.0, 1000.0, 2), as its array's numpy floats
+    return np.float64(rng.uniform(0.0, 1000.0)), np.float64(rng.uniform(0.0, 1000.0))
 
 
 def _paint_reflectance(colour: np.ndarray) -> float:
@@ -103,8 +119,8 @@ def _wheels(xs, radius, w, thickness, tyre) -> list[Part]:
 
 
 def _tyre(rng) -> Material:
-    return Material("tyre", tuple(srgb_to_linear((28, 28, 30))),
-                    colour2=tuple(srgb_to_linear((150, 150, 155))), tex_amp=0.02,
+    return Material("tyre", tuple(linear_colour((28, 28, 30))),
+                    colour2=tuple(linear_colour((150, 150, 155))), tex_amp=0.02,
                     reflectance=0.08, tex_offset=_offset(rng))
 
 
@@ -114,12 +130,12 @@ def vehicle_parts(kind: str, h: float, w: float, length: float, rng: np.random.G
     paint = pick_colour(rng, palette)
     body = Material("body", tuple(paint), tex_amp=0.02, tex_scale=0.1,
                     reflectance=_paint_reflectance(paint), tex_offset=_offset(rng))
-    dark = Material("plain", tuple(srgb_to_linear((35, 35, 38))), tex_amp=0.03,
+    dark = Material("plain", tuple(linear_colour((35, 35, 38))), tex_amp=0.03,
                     reflectance=0.1, tex_offset=_offset(rng))
     tyre = _tyre(rng)
     inset = 0.02  # the body sits just inside the wheels' outer faces
     if kind in ("Car", "Van"):
-        r = float(np.clip(0.21 * min(h, 1.6), 0.26, 0.4))
+        r = float(clip(0.21 * min(h, 1.6), 0.26, 0.4))
         parts = _wheels((0.33 * length, -0.33 * length), r, w, 0.22, tyre)
         if kind == "Car":
             belt, sill, cab = 0.6 * h, 0.17 * h, (-0.36 * length, 0.2 * length, 0.43 * w)
@@ -260,7 +276,7 @@ def roadside_parts(kind: str, length: float, depth: float, height: float,
         if kind == "hedge":
             return [Part((-length / 2, -height, 0.0), (length / 2, 0.0, depth), leaves,
                          "background")]
-        bark = Material("plain", tuple(srgb_to_linear((70, 55, 40))), tex_amp=0.1,
+        bark = Material("plain", tuple(linear_colour((70, 55, 40))), tex_amp=0.1,
                         reflectance=0.3, tex_offset=_offset(rng))
         parts = []
         n = max(1, int(length // tree_spacing))
@@ -282,13 +298,13 @@ def roadside_parts(kind: str, length: float, depth: float, height: float,
                      Material("plain", tuple(stone), tex_amp=0.12, tex_scale=0.05,
                               reflectance=0.35, tex_offset=_offset(rng)), "background")]
     if kind == "pole":
-        metal = Material("plain", tuple(srgb_to_linear((110, 112, 115))), tex_amp=0.05,
+        metal = Material("plain", tuple(linear_colour((110, 112, 115))), tex_amp=0.05,
                          reflectance=0.4, tex_offset=_offset(rng))
         return [Part((-0.09, -height, -0.09), (0.09, 0.0, 0.09), metal, "background"),
                 Part((-0.12, -height - 0.15, -1.6), (0.12, -height, 0.09), metal, "background")]
     if kind == "sign":
         # a traffic sign: a thin post and a plate facing the traffic (height: the plate's top)
-        metal = Material("plain", tuple(srgb_to_linear((130, 132, 135))), tex_amp=0.05,
+        metal = Material("plain", tuple(linear_colour((130, 132, 135))), tex_amp=0.05,
                          reflectance=0.4, tex_offset=_offset(rng))
         plate = Material("plain", tuple(_pick(rng, SIGN)), tex_amp=0.05, reflectance=0.8,
                          tex_offset=_offset(rng))
