@@ -69,12 +69,17 @@ def _expose(linear, trans, haze, gain, x2, y2, vignetting):
 @numba.njit(cache=True)
 def _sensor(img, noise, read2, shot2, table):
     """Shot and read noise on the blurred image (float32, as numpy computed it), clipping,
-    then the 8-bit codes of the 16-bit linear values."""
-    out = np.empty(img.shape, dtype=np.uint8)
-    flat, noise, codes = img.reshape(-1), noise.reshape(-1), out.reshape(-1)
+    then the 8-bit codes of the 16-bit linear values (the arithmetic and the table look-up in
+    two loops: the first one vectorises)."""
+    flat, noise = img.reshape(-1), noise.reshape(-1)
+    linear16 = np.empty(len(flat), dtype=np.uint16)
     for i in range(len(flat)):
         x = clip_scalar(flat[i], np.float32(0.0), np.float32(1.5))
         x = x + np.sqrt(read2 + shot2 * x) * noise[i]
         x = clip_scalar(x, np.float32(0.0), np.float32(1.0))
-        codes[i] = table[np.uint16(x * np.float32(65535.0) + np.float32(0.5))]
+        linear16[i] = np.uint16(x * np.float32(65535.0) + np.float32(0.5))
+    out = np.empty(img.shape, dtype=np.uint8)
+    codes = out.reshape(-1)
+    for i in range(len(flat)):
+        codes[i] = table[linear16[i]]
     return out
