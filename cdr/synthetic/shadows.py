@@ -40,9 +40,31 @@ def shadow_masks(scene: Scene, part_corners: np.ndarray) -> tuple[np.ndarray, np
         centre = corners.mean(axis=1, keepdims=True)
         _fill(contact, centre + (corners - centre) * 1.15, scene)
     sigma = max(light.shadow_blur_px, 0.1)
-    sun_f = cv2.GaussianBlur(sun.astype(np.float32) / 255.0, (0, 0), sigma)
-    contact_f = cv2.GaussianBlur(contact.astype(np.float32) / 255.0, (0, 0), 2 * sigma)
-    return sun_f, contact_f
+    return _softened(sun, sigma), _softened(contact, 2 * sigma)
+
+
+#: OpenCV's filters run in SIMD blocks from a row's start: a window whose columns start at a
+#: multiple of this (and span a multiple of it, or reach the image's edge) is filtered with
+#: the same arithmetic at each pixel as the whole image
+BLOCK = 64
+
+
+def _softened(mask: np.ndarray, sigma: float) -> np.ndarray:
+    """cv2.GaussianBlur(mask / 255, sigma) (float32), blurred only where the mask is drawn
+    and two kernel radii around it: elsewhere the blur of zeros is zero, and the window's own
+    borders reflect zeros that are there anyway."""
+    out = np.zeros(mask.shape, dtype=np.float32)
+    rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    if not len(rows):
+        return out
+    H, W = mask.shape
+    margin = 2 * (int(np.ceil(4 * sigma)) + 1)
+    y0, y1 = max(rows[0] - margin, 0), min(rows[-1] + 1 + margin, H)
+    x0 = max(cols[0] - margin, 0) // BLOCK * BLOCK
+    x1 = min(x0 + -(-(cols[-1] + 1 + margin - x0) // BLOCK) * BLOCK, W)
+    out[y0:y1, x0:x1] = cv2.GaussianBlur(mask[y0:y1, x0:x1].astype(np.float32) / 255.0,
+                                         (0, 0), sigma)
+    return out
 
 
 def _fill(mask: np.ndarray, points: np.ndarray, scene: Scene) -> None:

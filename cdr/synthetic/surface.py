@@ -174,8 +174,9 @@ def material_row(materials, k):
             (tex_offset[k, 0], tex_offset[k, 1]), reflectance[k], period[k])
 
 
-# box_point takes scalars and tuples only: inlined into a loop, an array argument would cost
-# a reference count increment and decrement per point
+# box_point, _paint and _body take scalars and tuples only: inlined into a loop (a call per
+# point costs more than their work), an array argument would cost a reference count
+# increment and decrement per point
 @numba.njit(cache=True, inline="always")
 def box_point(row, a, sign, x, y, z, lo, hi):
     """box_surface at one point (x, y, z) of a part (material_row; extents lo, hi as tuples)
@@ -207,7 +208,7 @@ def _unit(x, lo, hi):
     return clip_scalar((x - lo) / (extent if extent >= 1e-9 else 1e-9), 0.0, 1.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _paint(pattern, rgb, r, colour, colour2, tex_amp, offset_u, offset_v, window_period,
            grain, tex_u, tex_v, u, v, mu, y, lo_x, hi_x, axis, sign):
     """A point's albedo, glass flag and reflectance under its face layout."""
@@ -275,7 +276,7 @@ def _paint(pattern, rgb, r, colour, colour2, tex_amp, offset_u, offset_v, window
     return rgb, glass, r
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _body(rgb, r, u, v, mu, lo_x, hi_x, front, back, side):
     """A car body: lights, number plates, grilles, bumpers, sills, door seams."""
     lights = _between(v, 0.1, 0.45) and (u < 0.2 or u > 0.8)
