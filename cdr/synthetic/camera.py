@@ -23,12 +23,18 @@ SRGB = _srgb_table()
 CONTRAST_PIVOT = 0.45
 
 
-def tone_table(contrast: float) -> np.ndarray:
+@numba.njit(cache=True)
+def tone_table(contrast):
     """8-bit codes of 16-bit linear values: sRGB, then the camera's contrast (a gain about
     CONTRAST_PIVOT in display values, clipping shadows and highlights as KITTI's camera
-    does: about 9 % of a KITTI frame's pixels are below 16 and 8 % above 249)."""
-    return np.round(np.clip((SRGB - CONTRAST_PIVOT) * contrast + CONTRAST_PIVOT, 0.0, 1.0)
-                    * 255.0).astype(np.uint8)
+    does: about 9 % of a KITTI frame's pixels are below 16 and 8 % above 249); numpy's
+    round(clip(...) * 255), value by value."""
+    out = np.empty(len(SRGB), dtype=np.uint8)
+    for i in range(len(SRGB)):
+        x = (SRGB[i] - CONTRAST_PIVOT) * contrast + CONTRAST_PIVOT
+        x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+        out[i] = np.uint8(np.rint(x * 255.0))
+    return out
 
 
 def camera(linear: np.ndarray, trans: np.ndarray, cn, light, rng: np.random.Generator

@@ -74,9 +74,9 @@ class Rig:
     e1: np.ndarray
     e2: np.ndarray
 
-    def ground_point(self, a, b) -> np.ndarray:
-        return np.multiply.outer(a, self.e1) + np.multiply.outer(b, self.e2) + \
-            self.cam_height * self.ground_normal
+    def ground_point(self, a: float, b: float) -> np.ndarray:
+        """The point at ground coordinates (a, b): a e1 + b e2 + h n."""
+        return a * self.e1 + b * self.e2 + self.cam_height * self.ground_normal
 
 
 def sample_rig(p, rng: np.random.Generator) -> Rig:

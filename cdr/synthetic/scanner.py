@@ -262,22 +262,39 @@ def _gather_hits(best, best_part, best_axis, d, dv, max_range):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _in_image(points, origin, rotation, cam_centre, K, width, height):
-    """The points (velodyne coordinates) that camera 2 sees inside its image, as float32:
-    origin + points @ rotation.T, relative to the camera, projected."""
-    rows = len(points)
-    keep = np.zeros(rows, dtype=np.bool_)
+def _points(t, range_noise, refl, refl_noise, dirs_velo, keep, in_view, origin, rotation,
+            cam_centre, K, width, height):
+    """The kept returns as float32 velodyne points (t + range noise along the ray, x, y, z,
+    and the reflectance plus its noise clipped to 0..0.99); with in_view only those that
+    camera 2 sees inside its image (origin + points @ rotation.T, relative to the camera,
+    projected)."""
+    rows = 0
+    for i in range(len(t)):
+        rows += keep[i]
+    points = np.empty((rows, 4))
+    j = 0
+    for i in range(len(t)):
+        if keep[i]:
+            distance = t[i] + range_noise[i]
+            for k in range(3):
+                points[j, k] = distance * dirs_velo[i, k]
+            r = refl[i] + refl_noise[i]
+            points[j, 3] = 0.0 if r < 0.0 else (0.99 if r > 0.99 else r)
+            j += 1
+    if not in_view:
+        return points.astype(np.float32)
+    inside = np.zeros(rows, dtype=np.bool_)
     cam = np.empty(3)
     for i in range(rows):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        for j in range(3):
-            r0, r1, r2 = rotation[j, 0], rotation[j, 1], rotation[j, 2]
+        for k in range(3):
+            r0, r1, r2 = rotation[k, 0], rotation[k, 1], rotation[k, 2]
             turned = gemm3(x, y, z, r0, r1, r2) if rows >= 2 else gemv3(r0, r1, r2, x, y, z)
-            cam[j] = origin[j] + turned - cam_centre[j]
+            cam[k] = origin[k] + turned - cam_centre[k]
         u = K[0, 0] * cam[0] / cam[2] + K[0, 2]
         v = K[1, 1] * cam[1] / cam[2] + K[1, 2]
-        keep[i] = cam[2] > 0 and u >= 0 and u < width and v >= 0 and v < height
-    return points[keep].astype(np.float32)
+        inside[i] = cam[2] > 0 and u >= 0 and u < width and v >= 0 and v < height
+    return points[inside].astype(np.float32)
 
 
 @numba.njit(cache=True)
@@ -346,10 +363,7 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     keep &= ~through | beyond  # through the vehicle into the sky or out of range: no return
     t[through & ~beyond] = 0.0
     keep[glass] &= rng.random(int(glass.sum())) >= lp.glass_dropout
-    t_noisy = t + rng.normal(0.0, lp.range_noise_m, len(t))
-    refl = np.clip(refl + rng.normal(0.0, lp.reflectance_noise, len(t)), 0.0, 0.99)
-    points = np.concatenate([t_noisy[:, None] * dirs_velo, refl[:, None]], axis=1)[keep]
-    if lp.full_360:
-        return points.astype(np.float32)
-    return _in_image(points, origin, rig.velo_rotation, rig.cam_centre, rig.K, rig.width,
-                     rig.height)
+    range_noise = rng.normal(0.0, lp.range_noise_m, len(t))
+    refl_noise = rng.normal(0.0, lp.reflectance_noise, len(t))
+    return _points(t, range_noise, refl, refl_noise, dirs_velo, keep, not lp.full_360, origin,
+                   rig.velo_rotation, rig.cam_centre, rig.K, rig.width, rig.height)

@@ -324,7 +324,7 @@ def _line(dist, half_width, footprint):
 
 
 def ground_tables(road) -> tuple:
-    """The road's cross-section and markings as arrays, for ground_point."""
+    """The road's cross-section and markings as arrays, for ground_surface's loop."""
     # the cross-section, left to right: (right edge of the zone, colour, reflectance, grain,
     # coarse-texture contrast)
     walk_l = road.left_kerb - road.kerb_width
