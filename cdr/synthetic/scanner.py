@@ -7,7 +7,8 @@ reflectance, like KITTI's .bin files. By default only rays in the camera's field
 cast and only points that project into the image are kept (KITTI's `velodyne_reduced`).
 
 The rays are cast box by box in compiled loops, with numpy's arithmetic (products.py);
-the random draws are numpy's, in the order they have always been drawn."""
+the random draws are numpy's (the normal ones compiled, normal_draws.py), in the order they
+have always been drawn."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import numba
 import numpy as np
 
 from cdr.synthetic.geometry import all_box_corners, ray_box
+from cdr.synthetic.normal_draws import normal
 from cdr.synthetic.products import gemm3, gemv3, rotated_back, row_dot, times_rot_y
 from cdr.synthetic.scene import Scene
 from cdr.synthetic.surface import box_surface, ground_surface
@@ -363,7 +365,7 @@ def scan(scene: Scene, p, rng: np.random.Generator) -> np.ndarray:
     keep &= ~through | beyond  # through the vehicle into the sky or out of range: no return
     t[through & ~beyond] = 0.0
     keep[glass] &= rng.random(int(glass.sum())) >= lp.glass_dropout
-    range_noise = rng.normal(0.0, lp.range_noise_m, len(t))
-    refl_noise = rng.normal(0.0, lp.reflectance_noise, len(t))
+    range_noise = normal(rng, 0.0, lp.range_noise_m, len(t))
+    refl_noise = normal(rng, 0.0, lp.reflectance_noise, len(t))
     return _points(t, range_noise, refl, refl_noise, dirs_velo, keep, not lp.full_360, origin,
                    rig.velo_rotation, rig.cam_centre, rig.K, rig.width, rig.height)
