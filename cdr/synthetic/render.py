@@ -81,7 +81,8 @@ def render(scene: Scene, p, rng: np.random.Generator) -> Rendered:
     rects = part_rects(scene, cast, corners)
     rays = part_rays(scene, cast, rects)
     silhouettes = cast_parts(scene, rects, rays, depth, ident)
-    linear = np.zeros((H, W, 3), dtype=np.float32)
+    # every pixel is the sky's, the ground's or a part's: each shade_* writes its own
+    linear = np.empty((H, W, 3), dtype=np.float32)
     shade_sky(linear, ident, cast, scene)
     shade_ground(linear, ident, depth, cast, scene, corners)
     shade_parts(linear, ident, depth, rays, scene)
