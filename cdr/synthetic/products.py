@@ -11,7 +11,9 @@ included), so a BLAS that rounds otherwise fails there rather than changing fram
 from __future__ import annotations
 
 import numba
+from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 
@@ -22,6 +24,19 @@ def fma(typingctx, a, b, c):
 
     def codegen(context, builder, signature, args):
         return builder.fma(*args)
+    return sig, codegen
+
+
+@intrinsic
+def c_fmod(typingctx, a, b):
+    """The C library's fmod, called as an external function: unlike np.fmod (LLVM's frem),
+    the optimiser does not hoist it out of the branch it is in."""
+    sig = types.float64(types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), ir.DoubleType()])
+        return builder.call(cgutils.get_or_insert_function(builder.module, fnty, "fmod"),
+                            args)
     return sig, codegen
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from cdr.synthetic.products import fma
+from cdr.synthetic.products import c_fmod, fma
 from cdr.synthetic.shapes import Material, srgb_to_linear
 
 TEXTURE_SIZE = 256
@@ -59,7 +59,7 @@ def _fmod(a, b):
     r = fma(-np.trunc(a / b), b, a)
     if (r >= 0.0 if a >= 0.0 else r <= 0.0) and abs(r) < abs(b):
         return r if r != 0.0 else np.copysign(0.0, a)
-    return np.fmod(a, b)
+    return c_fmod(a, b)
 
 
 @numba.njit(cache=True)
