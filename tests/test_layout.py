@@ -5,7 +5,9 @@ Lazy imports inside functions count too."""
 from __future__ import annotations
 
 import ast
+import re
 
+import pytest
 from conftest import ROOT
 
 #: wings from the bottom up; a module may import modules of its own rank or below
@@ -108,3 +110,16 @@ def test_modules_and_functions_stay_small():
                 if lines > MAX_FUNCTION_LINES:
                     too_long.append(f"{module}.{node.name}: {lines} lines")
     assert too_long == []
+
+
+def test_every_choice_is_checked_by_the_one_helper():
+    # "key: must be one of a, b; got 'x'" is spelled once, by cdr.errors.check_choice
+    from cdr.errors import check_choice
+
+    with pytest.raises(ValueError, match=r"^protocol.split: must be one of authors, clean; "
+                                         r"got 'mine'$"):
+        check_choice("protocol.split", "mine", ("authors", "clean"))
+    spelled = [module for module, path in _modules().items()
+               if module != "cdr.errors" and re.search(r"(must be|expected) one of",
+                                                       path.read_text())]
+    assert spelled == []

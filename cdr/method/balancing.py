@@ -59,9 +59,7 @@ class SamplingSpec:
     train_objects: int | None = None
 
     def __post_init__(self):
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"sampling.strategy: must be one of {STRATEGIES}, "
-                             f"got {self.strategy!r}")
+        check_choice("sampling.strategy", self.strategy, STRATEGIES)
         if self.majority_size < 0:
             raise ValueError(f"sampling.majority_size: must be >= 0, got {self.majority_size}")
         if self.oversample_factor < 1:

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from cdr.errors import DataError, UserError, load_failure
+from cdr.errors import DataError, UserError, check_choice, load_failure
 from cdr.models import efficientnet_lite as lite
 from cdr.models.convnext import PRESETS, ConvNeXt
 
@@ -182,9 +182,7 @@ class Backbone(nn.Module):
                  taps: Sequence[str] | None = None):
         super().__init__()
         _check_train_mode(train_mode)
-        if input_norm not in INPUT_NORMS:
-            raise ValueError(f"input_norm: expected one of {tuple(INPUT_NORMS)}, got "
-                             f"{input_norm!r}")
+        check_choice("input_norm", input_norm, tuple(INPUT_NORMS))
         self.net = net
         self.freeze = freeze
         self.train_mode = train_mode
@@ -381,8 +379,7 @@ def _load_features(net: ConvNeXt, path: str | Path) -> str:
 
 
 def _check_train_mode(train_mode: str) -> None:
-    if train_mode not in TRAIN_MODES:
-        raise ValueError(f"train_mode: expected one of {TRAIN_MODES}, got {train_mode!r}")
+    check_choice("train_mode", train_mode, TRAIN_MODES)
 
 
 def _one_line(err: BaseException) -> str:

@@ -14,6 +14,7 @@ from torch import nn
 
 from cdr.classes import NUM_CLASSES
 from cdr.data.crops import NOMINAL_SIZE, CropSpec, crop_frames, norm_sizes_for
+from cdr.errors import check_choice
 from cdr.models.backbone import Backbone
 from cdr.models.decoders import FOCAL_MODES, KITTI_NORMALISED_FOCAL, build_decoder
 
@@ -75,8 +76,7 @@ class CDRNet(nn.Module):
                  channels_last: bool = True, focal: str = "calib", box_inputs: bool = False,
                  image_features: bool = True):
         super().__init__()
-        if focal not in FOCAL_MODES:
-            raise ValueError(f"focal: must be one of {FOCAL_MODES}, got {focal!r}")
+        check_choice("focal", focal, FOCAL_MODES)
         self.crop = crop or CropSpec()
         #: the decoder's focal lengths: "calib" (each frame's) or "fixed" (the authors' 0.58,
         #: 1.92 for every frame)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from cdr.errors import check_choice
+
 #: |1 + a| below this counts as zero
 EPS = 1e-6
 
@@ -61,6 +63,5 @@ DECODERS: dict[str, type[nn.Module]] = {"base": BaseDecoder, "dummy": DummyDecod
 
 
 def build_decoder(name: str) -> nn.Module:
-    if name not in DECODERS:
-        raise ValueError(f"decoder: must be one of {sorted(DECODERS)}, got {name!r}")
+    check_choice("decoder", name, sorted(DECODERS))
     return DECODERS[name]()

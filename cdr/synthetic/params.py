@@ -13,7 +13,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from cdr.classes import KITTI_TYPE_TO_CLASS
-from cdr.errors import ConfigError
+from cdr.errors import ConfigError, check_choice
 
 PREFIX = "data.synthetic"
 #: the generator's version: bumped whenever the same parameters draw other frames (new
@@ -116,9 +116,10 @@ def normal(lo=None, hi=None):
 
 def choice(*options: str):
     def check(key, v):
-        if v not in options:
-            raise ParamsError(f"{key}: must be one of {list(options)}, got {v!r}")
-        return v
+        try:
+            return check_choice(key, v, options)
+        except ValueError as err:
+            raise ParamsError(str(err)) from None
     return check
 
 
@@ -129,8 +130,7 @@ def weights(allowed: tuple[str, ...], min_total: float = 0.0):
             raise ParamsError(f"{key}: must be a non-empty mapping of name: weight")
         out = {}
         for name, w in v.items():
-            if name not in allowed:
-                raise ParamsError(f"{key}.{name}: unknown name, expected one of {list(allowed)}")
+            choice(*allowed)(f"{key}.{name}", name)
             out[str(name)] = _number(f"{key}.{name}", w, 0.0, None, integer=False)
         if sum(out.values()) <= min_total:
             raise ParamsError(f"{key}: the weights must not all be 0")
@@ -145,8 +145,7 @@ def table(allowed: tuple[str, ...], row):
             raise ParamsError(f"{key}: must be a non-empty mapping")
         out = Node()
         for name, block in v.items():
-            if name not in allowed:
-                raise ParamsError(f"{key}.{name}: unknown name, expected one of {list(allowed)}")
+            choice(*allowed)(f"{key}.{name}", name)
             out[str(name)] = row(f"{key}.{name}", block)
         return out
     return check

@@ -9,7 +9,7 @@ import lightning as L
 import torch
 
 from cdr.classes import NUM_CLASSES, class_table
-from cdr.errors import DataError, load_failure
+from cdr.errors import DataError, check_choice, load_failure
 from cdr.method.losses import D_MAX, LOSS_FUNCTIONS, sigma_metres
 from cdr.method.metrics import DistanceMetrics, metrics_from_rows, scalars
 from cdr.method.prior import kitti_heights, prior_distance
@@ -57,8 +57,7 @@ class CDRModule(L.LightningModule):
                  prior_heights: Sequence[float] | None = None, box_inputs: bool = False,
                  image_features: bool = True):
         super().__init__()
-        if loss not in LOSS_FUNCTIONS:
-            raise ValueError(f"loss: must be one of {sorted(LOSS_FUNCTIONS)}, got {loss!r}")
+        check_choice("loss", loss, sorted(LOSS_FUNCTIONS))
         if len(class_weights) != NUM_CLASSES:
             raise ValueError(f"class_weights: need {NUM_CLASSES} values, got {len(class_weights)}")
         if not lr > 0:

@@ -283,7 +283,7 @@ def test_a_folder_made_with_other_parameters_is_refused_not_deleted(tmp_path):
     (lambda p: p["lidar"].pop("dropout"), "data.synthetic.lidar.dropout: missing"),
     (lambda p: p["detector"].update(jitter_frac=-1), "data.synthetic.detector.jitter_frac"),
     (lambda p: p["objects"]["types"].update(Plane=p["objects"]["types"]["Car"]),
-     "data.synthetic.objects.types.Plane: unknown name"),
+     "data.synthetic.objects.types.Plane: must be one of"),
     (lambda p: p["camera"]["focal_px"].update(mean=800.0), "data.synthetic.camera.focal_px"),
     (lambda p: p.update(version=1), "data.synthetic.version: this generator makes version 2"),
 ])
