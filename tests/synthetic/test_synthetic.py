@@ -426,3 +426,155 @@ def test_look_picture(tiny, kitti_object_root, tmp_path):
     assert picture.shape == (3 * 375, 2 * 1242 + 8, 3)
     if os.environ.get("CDR_LOOK_PICTURE"):  # keep a copy to look at
         shutil.copy(out, os.environ["CDR_LOOK_PICTURE"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels: numpy's arithmetic, bit for bit
+
+
+def _awkward(rng, shape):
+    """Floats over many magnitudes, with exact zeros, negative zeros and ones among them."""
+    x = rng.normal(size=shape) * np.exp(rng.normal(size=shape) * 2)
+    pick = rng.random(shape)
+    x[pick < 0.1] = 0.0
+    x[(pick >= 0.1) & (pick < 0.2)] = -0.0
+    x[(pick >= 0.2) & (pick < 0.25)] = 1.0
+    return x
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64)
+    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
+
+
+def test_compiled_products_round_as_numpy_matmul():
+    import numba
+
+    from cdr.synthetic.geometry import rot_y
+    from cdr.synthetic.products import dot3, gemm3, gemm4, gemv3, rotated_back, times_rot_y
+
+    @numba.njit
+    def times(a, b, transposed):  # a (M, 3) @ b (3, 3), or @ b.T (a Fortran-ordered view)
+        out = np.empty((a.shape[0], 3))
+        for i in range(a.shape[0]):
+            for j in range(3):
+                if transposed:
+                    p, q, r = b[j, 0], b[j, 1], b[j, 2]
+                    out[i, j] = (gemm3(a[i, 0], a[i, 1], a[i, 2], p, q, r) if len(a) >= 2
+                                 else gemv3(p, q, r, a[i, 0], a[i, 1], a[i, 2]))
+                elif len(a) >= 2:
+                    out[i, j] = gemm3(a[i, 0], a[i, 1], a[i, 2], b[0, j], b[1, j], b[2, j])
+                else:
+                    out[i, j] = dot3(a[i, 0], a[i, 1], a[i, 2], b[0, j], b[1, j], b[2, j])
+        return out
+
+    @numba.njit
+    def projected(h, p):  # h (M, 4) @ p.T, M >= 2
+        out = np.empty((h.shape[0], 3))
+        for i in range(h.shape[0]):
+            for j in range(3):
+                out[i, j] = gemm4(h[i, 0], h[i, 1], h[i, 2], h[i, 3], p[j, 0], p[j, 1],
+                                  p[j, 2], p[j, 3])
+        return out
+
+    @numba.njit
+    def along(a, x):  # a (M, 3) @ x (3,)
+        out = np.empty(a.shape[0])
+        for i in range(a.shape[0]):
+            if len(a) >= 2:
+                out[i] = gemv3(a[i, 0], a[i, 1], a[i, 2], x[0], x[1], x[2])
+            else:
+                out[i] = dot3(a[i, 0], a[i, 1], a[i, 2], x[0], x[1], x[2])
+        return out
+
+    @numba.njit
+    def turned(d, c, s):  # d (M, 3) @ rot_y, and rot_y.T @ d[0]
+        out = np.empty(d.shape)
+        for i in range(d.shape[0]):
+            out[i] = times_rot_y(c, s, d[i, 0], d[i, 1], d[i, 2], d.shape[0])
+        return out, rotated_back(c, s, d[0, 0], d[0, 1], d[0, 2])
+
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        m = int(rng.choice([1, 2, 3, 5, 8, 20, 600]))
+        a, b, x = _awkward(rng, (m, 3)), _awkward(rng, (3, 3)), _awkward(rng, 3)
+        assert _same_bits(times(a, b, False), a @ b)
+        assert _same_bits(times(a, b, True), a @ b.T)
+        assert _same_bits(along(a, x), a @ x)
+        h, p = _awkward(rng, (m + 1, 4)), _awkward(rng, (3, 4))
+        assert _same_bits(projected(h, p), h @ p.T)
+        ry = float(rng.uniform(-4, 4))
+        R = rot_y(ry)
+        rows, back = turned(a, np.cos(ry), np.sin(ry))
+        assert _same_bits(rows, a @ R) and _same_bits(np.array(back), R.T @ a[0])
+
+
+def test_compiled_normal_draws_are_numpys_and_leave_the_generator_where_numpy_does():
+    from cdr.synthetic.normal_draws import normal, standard_normal_f32
+
+    for seed in range(40):
+        ours, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(3):
+            n = int(ours.integers(1, 200_000))
+            theirs.integers(1, 200_000)
+            assert np.array_equal(standard_normal_f32(ours, n),
+                                  theirs.standard_normal(n, dtype=np.float32))
+            assert np.array_equal(normal(ours, 0.5, 0.02, n // 3), theirs.normal(0.5, 0.02, n // 3))
+            # a pending half word (32-bit draws) and what follows
+            assert ours.integers(0, 9, size=seed % 3, dtype=np.uint32).tolist() == theirs.integers(
+                0, 9, size=seed % 3, dtype=np.uint32).tolist()
+        assert ours.random() == theirs.random()
+
+
+def test_compiled_fmod_and_mod_are_numpys():
+    import numba
+
+    from cdr.synthetic.surface import _fmod, _mod
+
+    @numba.njit
+    def both(a, b):
+        f, m = np.empty(len(a)), np.empty(len(a))
+        for i in range(len(a)):
+            f[i], m[i] = _fmod(a[i], b[i]), _mod(a[i], b[i])
+        return f, m
+
+    rng = np.random.default_rng(1)
+    n = 200_000
+    a = rng.normal(size=n) * np.exp(rng.normal(size=n) * 8)
+    b = rng.normal(size=n) * np.exp(rng.normal(size=n) * 4)
+    a[:1000] = b[:1000] * rng.integers(-50, 50, 1000)  # exact multiples
+    a[1000:1010] = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e308, -1e308, 5e-324, -5e-324, 1.0]
+    b[1010:1020] = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e-308, 1e308, 5e-324, 3.0, 0.3]
+    f, m = both(a, b)
+    with np.errstate(all="ignore"):
+        assert _same_bits(f, np.fmod(a, b)) and _same_bits(m, np.mod(a, b))
+
+
+def test_shadow_masks_blurred_in_windows_are_the_whole_image_blurs():
+    import cv2
+
+    from cdr.synthetic.shadows import _softened
+
+    rng = np.random.default_rng(2)
+    for _ in range(60):
+        mask = np.zeros((375, 1242), dtype=np.uint8)
+        for _ in range(int(rng.integers(0, 6))):
+            corners = (rng.uniform([-100, -50], [1342, 425]) + rng.normal(0, 40, (6, 2))) * 16
+            cv2.fillConvexPoly(mask, cv2.convexHull(corners.astype(np.int32)), 255,
+                               lineType=cv2.LINE_AA, shift=4)
+        sigma = float(rng.choice([1.0, 2.0, rng.uniform(0.1, 4.0)]))
+        whole = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), sigma)
+        assert np.array_equal(_softened(mask, sigma).view(np.uint32), whole.view(np.uint32))
+
+
+def test_weighted_choices_are_numpys():
+    from cdr.synthetic.rig import choose, cumulative
+
+    for seed in range(200):
+        ours, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+        weights = ours.random(1 + seed % 9) + 0.01
+        theirs.random(1 + seed % 9)
+        cdf = cumulative(weights.tolist())
+        for _ in range(5):
+            assert choose(ours, cdf) == theirs.choice(len(weights), p=weights / weights.sum())
+        assert ours.random() == theirs.random()
