@@ -133,10 +133,6 @@ class Silhouettes:
     offset: np.ndarray  # (objects + 1,)
     mask: np.ndarray  # (offset[-1],) bool
 
-    def of(self, o: int) -> np.ndarray:
-        u0, u1, v0, v1 = self.rect[o]
-        return self.mask[self.offset[o]:self.offset[o + 1]].reshape(v1 - v0, u1 - u0)
-
 
 def object_rects(scene: Scene, rects: np.ndarray) -> np.ndarray:
     """(objects, 4): the union of each agent's part rectangles (zeros: none)."""

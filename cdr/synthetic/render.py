@@ -145,6 +145,7 @@ def _view_boxes(ident, part_obj, part_role, roles, rect, offset, mask):
 
 @numba.njit(cache=True)
 def _grow(box, first, x1, y1, x2, y2):
+    """Widen box (x1, y1, x2, y2) to hold the given one (first: become it)."""
     if first:
         box[0], box[1], box[2], box[3] = x1, y1, x2, y2
     else:
