@@ -2,11 +2,14 @@
 
 numpy hands float64 products to OpenBLAS, and OpenBLAS's kernels round in their own order:
 a matrix times a matrix (dgemm, two or more rows) is a chain of fused multiply-adds from
-zero; a matrix of three columns times a vector (dgemv_t, two or more rows) is
+zero; a matrix of three columns times a vector (dgemv_t, two or more rows), and a vector
+times a transposed matrix (the matrix's rows times the vector), are
 0 + fma(a2, x2, fma(a0, x0, a1·x1)); a vector times a matrix, a transposed (Fortran-ordered)
 matrix times a vector and a vector dot product (one output row) are plain sums from zero.
 tests/synthetic checks each against numpy's `@` on random values (zeros and signed zeros
-included), so a BLAS that rounds otherwise fails there rather than changing frames."""
+included), so a BLAS that rounds otherwise fails there rather than changing frames.
+numba caches each kernel by its own file: after changing these, remove the callers' cached
+kernels (cdr/synthetic/__pycache__/*.nbi, *.nbc), which hold their own copies."""
 
 from __future__ import annotations
 

@@ -8,7 +8,9 @@ Python float met the float32 texture, as numpy computes it), so every frame keep
 Only operations that round the same everywhere: + - * /, sqrt, floor, fmod, comparisons (no
 fused multiply-adds but an exact one in fmod: numba does not contract without fastmath), and
 hypot, which calls the C library as numpy does. numpy's own power and exp stay numpy calls; the sensors' matrix
-products are rounded as numpy's (products.py)."""
+products are rounded as numpy's (products.py). numba caches each kernel by its own file:
+after changing a per-point function here, remove the cached kernels of the other modules
+that inline it (cdr/synthetic/__pycache__/*.nbi, *.nbc)."""
 
 from __future__ import annotations
 
