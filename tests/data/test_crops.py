@@ -253,7 +253,7 @@ def test_uint8_resize_is_within_one_level_of_pillow():
 
 
 def test_cfactor_is_bounded_to_the_frame():
-    # issue 15: cfactor=10 wrote 481 MB of crops for 48 objects without a word; λc = 1 is a
+    # cfactor=10 once wrote 481 MB of crops for 48 objects without a word; λc = 1 is a
     # crop as high as the working frame, 2 * ceil(1.0 * 187 / 2) = 188 px
     assert CropSpec(cfactor=1.0).side == 188
     for bad in (10.0, 1.01, 0.0, -0.3, float("nan")):

@@ -213,7 +213,7 @@ def test_restart_keeps_complete_frames_and_finishes_the_rest(tmp_path):
 
 
 def test_two_generations_at_once_make_each_frame_once(tmp_path, monkeypatch, capfd):
-    # issue 15: two jobs generating one data set at once both did all the work
+    # two jobs generating one data set at once both did all the work (once)
     from concurrent.futures import ThreadPoolExecutor
     from threading import Barrier, Lock
 
