@@ -38,14 +38,21 @@ def shade_sky(linear, ident, cast: Caster, scene: Scene):
 
 
 @numba.njit(cache=True)
+def _count_label(ident, label):
+    """How many pixels of the identity image show `label` (the size of a pass's arrays)."""
+    count = 0
+    for v in range(ident.shape[0]):
+        for u in range(ident.shape[1]):
+            count += ident[v, u] == label
+    return count
+
+
+@numba.njit(cache=True)
 def _sky_rays(ident, dx, dy, n):
     """The sky pixels (row by row), their unit ray directions d, the rays' upward component
     clip(-d·n, 0, 1) and clip(3 · that, 0, 1), the base of the horizon-to-zenith blend."""
     H, W = ident.shape
-    count = 0
-    for v in range(H):
-        for u in range(W):
-            count += ident[v, u] == SKY
+    count = _count_label(ident, SKY)
     vv, uu = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
     d, up, steep = np.empty((count, 3)), np.empty(count), np.empty(count)
     i = 0
@@ -103,10 +110,7 @@ def _ground_rays(ident, depth, basis, r_cam, half_curvature, f):
     and a pixel's width on the ground there, which antialiases the painted lines."""
     (a0, ax, ay, az), (b0, bx, by, bz) = basis
     H, W = ident.shape
-    count = 0
-    for v in range(H):
-        for u in range(W):
-            count += ident[v, u] == GROUND
+    count = _count_label(ident, GROUND)
     vv, uu = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
     r, s, footprint = np.empty(count), np.empty(count), np.empty(count)
     i = 0
