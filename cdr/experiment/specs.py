@@ -65,6 +65,13 @@ def data_spec(data: DictConfig) -> DataSpec:
         strict=bool(data.strict)))
 
 
+def synthetic_settings(data: DictConfig) -> dict | None:
+    """A generated data set's generator settings (conf/data/synthetic*.yaml), None for real
+    data."""
+    synthetic = data.get("synthetic")
+    return OmegaConf.to_container(synthetic, resolve=True) if synthetic else None
+
+
 def protocol_spec(protocol: DictConfig) -> ProtocolSpec:
     """`cfg.protocol` -> ProtocolSpec."""
     return _build("protocol", ProtocolSpec.from_dict, protocol)
@@ -103,11 +110,9 @@ class DataSettings:
     def from_config(cls, cfg: DictConfig, crop: CropSpec | None = None) -> DataSettings:
         """`crop`: the crop settings to prepare (eval.py: the checkpoint's); by default the
         config's, under its protocol (prepare.py)."""
-        synthetic = cfg.data.get("synthetic")
         return cls(data=data_spec(cfg.data),
                    crop=crop or crop_spec(cfg.crop, protocol_spec(cfg.protocol)),
-                   synthetic=OmegaConf.to_container(synthetic, resolve=True)
-                   if synthetic else None)
+                   synthetic=synthetic_settings(cfg.data))
 
 
 @dataclass(frozen=True)
@@ -342,10 +347,8 @@ class EvalSpec:
 
     @classmethod
     def from_config(cls, cfg: DictConfig) -> EvalSpec:
-        synthetic = cfg.data.get("synthetic")
         return cls(ckpt=str(cfg.ckpt), data=data_spec(cfg.data),
-                   synthetic=OmegaConf.to_container(synthetic, resolve=True)
-                   if synthetic else None,
+                   synthetic=synthetic_settings(cfg.data),
                    split=choice(cfg.split, "split", tuple(EVAL_SPLITS)),
                    batch_size=number(cfg.batch_size, "batch_size", int),
                    accelerator=str(cfg.accelerator), output_dir=Path(cfg.paths.output_dir),
