@@ -43,7 +43,7 @@ SYNTHETIC_ARGS = reproduce=synthetic hydra.sweep.dir=$(REPRODUCE_DIR)/$@-$(PROTO
 
 .DEFAULT_GOAL := help
 .PHONY: help install test test-all lint train synthetic realism eval-real sim2real tensorboard \
-	clean-cache reproduce reproduce-synthetic learning-curve \
+	clean-cache reproduce reproduce-synthetic learning-curve geometry-appearance \
 	$(FIGURES)
 
 help: ## list the targets
@@ -146,6 +146,39 @@ reproduce-synthetic: $(STAMP) ## generate, prepare, features, the five figures (
 	  stage $$target $(MAKE) --no-print-directory $$target DATA=synthetic || exit 1; done && \
 	stage fig3b-authors $(MAKE) --no-print-directory fig3b DATA=synthetic PROTOCOL=authors && \
 	stage docs-figures $(PY) -m cdr.experiment.sweep thumbnails $(REPRODUCE_DIR) docs/figures && \
+	cat $$stages
+
+# geometry against appearance (docs/results.md): the three heads (conf/head/) on the
+# KITTI-sized synthetic set under the clean protocol, 3 seeds each — over the learning
+# curve's sizes on detection boxes, with the dummy decoder at all data, and with both decoders
+# at all data on label boxes (about 70 jobs; finished ones are reused) — then every label-box
+# model tested on real label boxes (REAL=<kitti object root>; without REAL that stage is
+# left out) and the summary: $(GA_DIR)/summary.md, geometry_appearance.png; each stage's wall
+# time in $(GA_DIR)/stages.tsv. ARGS go to every stage.
+GA_DIR ?= logs/geometry_appearance
+GA_SWEEP = $(PY) train.py experiment=geometry_appearance reproduce=synthetic
+geometry-appearance: $(STAMP) ## three heads x two decoders x two box sources on DATA=synthetic, label-box models on real frames (REAL=) -> logs/geometry_appearance/
+	@test "$(DATA)" = synthetic || { echo "make geometry-appearance: needs DATA=synthetic"; exit 2; }
+	@mkdir -p $(GA_DIR); stages=$(GA_DIR)/stages.tsv; \
+	printf 'stage\tseconds\n' > $$stages; \
+	stage() { name=$$1; shift; start=$$(date +%s); echo "== $$name: $$*"; "$$@" || exit 1; \
+	  printf '%s\t%s\n' $$name $$(( $$(date +%s) - start )) >> $$stages; }; \
+	real() { for job in $$($(PY) -m cdr.experiment.geometry_appearance untested $(GA_DIR)); do \
+	  $(PY) eval.py ckpt=$$job data=kitti_object data.root=$(abspath $(REAL)) \
+	    data.boxes=labels split=all hydra.run.dir=$$job/real || return 1; done; }; \
+	stage generate-prepare $(PY) prepare.py data=synthetic protocol=clean $(ARGS) && \
+	stage features-detections $(PY) train.py reproduce=synthetic caches_only=true $(ARGS) && \
+	stage features-labels $(PY) train.py reproduce=synthetic data.boxes=labels \
+	  caches_only=true $(ARGS) && \
+	stage detections $(GA_SWEEP) \
+	  sampling.train_objects=$(subst $(space),$(comma),$(strip $(CURVE_SIZES))) \
+	  hydra.sweep.dir=$(GA_DIR)/detections $(ARGS) && \
+	stage detections-dummy $(GA_SWEEP) decoder=dummy sampling.train_objects=null \
+	  hydra.sweep.dir=$(GA_DIR)/detections-dummy $(ARGS) && \
+	stage labels $(GA_SWEEP) data.boxes=labels decoder=base,dummy sampling.train_objects=null \
+	  hydra.sweep.dir=$(GA_DIR)/labels $(ARGS) && \
+	$(if $(REAL),stage real real &&) \
+	stage summary $(PY) -m cdr.experiment.geometry_appearance summary $(GA_DIR) && \
 	cat $$stages
 
 tensorboard: $(STAMP) ## TensorBoard over every run and sweep in logs/

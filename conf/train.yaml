@@ -13,6 +13,9 @@ defaults:
   - decoder: base
   - backbone: convnext_small
   - model: default
+  # what the head sees (model.box_inputs, model.image_features): appearance (the paper),
+  # geometry, both
+  - head: appearance
   - datamodule: default
   - trainer: default
   - logger: tensorboard

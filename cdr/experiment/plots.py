@@ -104,32 +104,36 @@ class CurvePoint:
         return self.label if self.label is not None else f"{self.objects:.0f}"
 
 
-def curve_plot(points: list[CurvePoint], title: str, baseline: Series | None = None,
-               prior: Series | None = None):
-    """MAE against the number of training objects (log axis): the weighted and the
-    unweighted MAE, mean ± spread over runs (n beside each point), the references as flat
-    lines. Returns (figure, drawn) with drawn = {line name: [(x, y), ...]}."""
-    points = sorted(points, key=lambda p: p.objects)
-    xs = [p.objects for p in points]
+def curve_plot(lines: dict[str, list[CurvePoint]], title: str, baseline: Series | None = None,
+               prior: Series | None = None, kinds: tuple[str, ...] = ("weighted", "unweighted")):
+    """MAE against the number of training objects (log axis), one line per entry of `lines`
+    and MAE kind ("weighted", "unweighted"): mean ± spread over runs, n beside each point;
+    the references as flat lines. Returns (figure, drawn) with drawn = {line name: [(x, y),
+    ...]}, a line named "<name> <kind>"."""
+    lines = {name: sorted(points, key=lambda p: p.objects) for name, points in lines.items()}
+    ticks = {p.objects: p.tick for points in lines.values() for p in points}
+    xs = sorted(ticks)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     drawn: dict[str, list[tuple[float, float]]] = {}
-    for kind, marker in (("weighted", "o"), ("unweighted", "s")):
-        ys = [getattr(p, kind)[0] for p in points]
-        ax.errorbar(xs, ys, yerr=[getattr(p, kind)[1] for p in points], marker=marker,
-                    capsize=3, label=f"CDR, {kind}")
-        drawn[f"CDR {kind}"] = list(zip(xs, ys))
-    for p in points:
-        ax.annotate(f"n={p.n_runs}", (p.objects, p.weighted[0]), textcoords="offset points",
-                    xytext=(4, 6), fontsize=7)
+    for name, points in lines.items():
+        for kind, marker in zip(kinds, ("o", "s")):
+            ys = [getattr(p, kind)[0] for p in points]
+            ax.errorbar([p.objects for p in points], ys,
+                        yerr=[getattr(p, kind)[1] for p in points], marker=marker, capsize=3,
+                        label=f"{name}, {kind}")
+            drawn[f"{name} {kind}"] = [(p.objects, y) for p, y in zip(points, ys)]
+        for p in points:
+            ax.annotate(f"n={p.n_runs}", (p.objects, getattr(p, kinds[0])[0]),
+                        textcoords="offset points", xytext=(4, 6), fontsize=7)
     for ref, colour in ((baseline, "0.45"), (prior, "0.7")):
         if ref is None:
             continue
-        for kind, dash in (("weighted", "-"), ("unweighted", "--")):
+        for kind, dash in zip(kinds, ("-", "--")):
             value = getattr(ref, kind)[0]
             ax.axhline(value, color=colour, linestyle=dash, label=f"{ref.name}, {kind}")
             drawn[f"{ref.name} {kind}"] = [(x, value) for x in xs]
     ax.set_xscale("log")
-    ax.set_xticks(xs, [p.tick for p in points], rotation=30)
+    ax.set_xticks(xs, [ticks[x] for x in xs], rotation=30)
     ax.minorticks_off()
     ax.set_xlabel("training objects")
     ax.set_ylabel("MAE (m)")

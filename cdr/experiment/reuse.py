@@ -16,7 +16,8 @@ costs time. Every job that writes its test results records itself in
 
 A reused job's folder gets the finished job's metrics.json and predictions.csv, with
 `run.reused_from` naming the folder they came from (its checkpoint stays there), and no
-TensorBoard events of its own. Without git there is no key and every job trains."""
+TensorBoard events of its own; a job whose own folder holds the finished results (a make
+target run again into the same sweep folders) keeps them as they are. Without git there is no key and every job trains."""
 
 from __future__ import annotations
 
@@ -100,15 +101,25 @@ def finished_job(cfg: DictConfig) -> Path | None:
     except (OSError, ValueError, KeyError, TypeError):
         log.warning("reuse_finished: %s is unreadable; training", entry)
         return None
-    out = Path(cfg.paths.output_dir).resolve()
-    if folder == out or not all((folder / name).is_file() for name in RESULT_FILES):
+    if not all((folder / name).is_file() for name in RESULT_FILES):
         return None
     return folder
 
 
+def finished_here(cfg: DictConfig, source: Path) -> bool:
+    """The finished job is this job's own folder (a make target run again with its fixed
+    sweep folders): its results stay as they are."""
+    return source == Path(cfg.paths.output_dir).resolve()
+
+
 def reuse_results(cfg: DictConfig, source: Path, out: Path) -> float:
-    """Give `out` the results of the finished job in `source`; returns its optimized metric."""
+    """Give `out` the results of the finished job in `source` (nothing to copy when it is
+    `out` itself); returns its optimized metric."""
     metrics = json.loads((source / "metrics.json").read_text())
+    if finished_here(cfg, source):
+        log.info("reuse_finished: this config and code finished in this folder before; its "
+                 "results kept, nothing trained")
+        return float(metrics["run"]["optimized_metric"][cfg.optimized_metric])
     metrics["run"]["reused_from"] = str(source)
     for name in RESULT_FILES[1:]:
         with atomic_path(out / name) as tmp:

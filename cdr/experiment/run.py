@@ -33,7 +33,7 @@ from cdr.experiment.records import (
     write_test_results,
 )
 from cdr.experiment.resume import epochs_done, last_checkpoint, resumed_config
-from cdr.experiment.reuse import finished_job, record_finished, reuse_results
+from cdr.experiment.reuse import finished_here, finished_job, record_finished, reuse_results
 from cdr.experiment.specs import DataSettings, JobSpec, RunSpec, started_overrides
 from cdr.models.checkpoint import checkpoint_record
 from cdr.training.checkpoints import AtomicCheckpointIO
@@ -65,7 +65,7 @@ def prepare_caches(cfg: DictConfig) -> None:
     feature store (its key does not depend on the class weights: uniform ones here)."""
     spec = RunSpec.from_config(cfg, job=False)
     prepared = prepare_data(spec.prepare)
-    if spec.fast_path:
+    if spec.fast_path and spec.module.image_features:
         # seeded as train() seeds before it builds the model: a random-init backbone gets the
         # same weights, so the job finds this store under its key
         L.seed_everything(spec.seed, workers=True, verbose=False)
@@ -93,7 +93,8 @@ def run(cfg: DictConfig) -> float:
     try:
         spec = RunSpec.from_config(cfg)
         if cfg.get("reuse_finished") and (source := finished_job(cfg)) is not None:
-            write_run_json(spec.job)
+            if not finished_here(cfg, source):
+                write_run_json(spec.job)
             return reuse_results(cfg, source, out)
         metric, finished = train(spec)
         if finished:
@@ -143,7 +144,8 @@ def train(spec: RunSpec) -> tuple[float, bool]:
     L.seed_everything(spec.seed, workers=True, verbose=False)
     model = CDRModule(**spec.module_kwargs(datamodule.class_weights, datamodule.camera(),
                                            datamodule.prior_heights()))
-    if spec.fast_path:
+    # a head on the box inputs alone reads no features
+    if spec.fast_path and spec.module.image_features:
         clock = time.time()
         store = datamodule.features = features(spec, prepared, model.net)
         timings["feature_store_s"] = time.time() - clock

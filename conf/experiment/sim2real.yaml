@@ -2,7 +2,7 @@
 # Sim-to-real (`make sim2real`, docs/results.md "Sim-to-real"): a model trained on the synthetic demo
 # data set only, for real frames with label boxes (KITTI's label_2). The CDR head (Eq. 3
 # decoder) takes the box inputs alone — log w, log h, centre column, bottom row, edge flag and
-# the class (model.box_inputs; docs/method.md §23) — and not the crop's features: the
+# the class (head=geometry; docs/method.md §23) — and not the crop's features: the
 # synthetic world's geometry matches KITTI's, the look of its crops does not yet, and every
 # head that took the frozen ImageNet features was worse on the synthetic validation split too.
 # Chosen on the synthetic validation split only (mean weighted MAE over seeds 0-2, m):
@@ -18,6 +18,7 @@ defaults:
   - override /sampling: none
   - override /loss: mse
   - override /backbone: efficientnet_lite0
+  - override /head: geometry
 
 task_name: sim2real
 threads: 2
@@ -25,8 +26,6 @@ data:
   # the label boxes of the synthetic frames: a model meant for label boxes trains on them
   boxes: labels
 model:
-  box_inputs: true
-  image_features: false
   lr: 1.0e-3
 datamodule:
   batch_size: 128

@@ -7,10 +7,3 @@ widths: [512, 256, 128, 64, 32]
 save_backbone: auto
 # feed the backbone channels_last tensors (faster on CPU and GPU)
 channels_last: true
-# the head also takes the box's geometry (log width, log height, centre column, bottom row,
-# touches an edge) beside the backbone features; not in the paper (false): a cue that does not
-# change between image domains (docs/method.md, "Box geometry as input"; experiment=sim2real)
-box_inputs: false
-# false: the head takes the box inputs alone (needs box_inputs=true), not the crop's features;
-# not in the paper (true)
-image_features: true

@@ -31,11 +31,11 @@ def test_ticks_are_the_requested_sizes(tmp_path):
     summary = collect(tmp_path)
     assert [p.label for p in summary.curve] == ["3000", "14000", "all (26744)"]
     assert [p.objects for p in summary.curve] == [2999, 13998, 26744]  # drawn where they are
-    fig, _ = curve_plot(summary.curve, "t")
+    fig, _ = curve_plot({"CDR": summary.curve}, "t")
     assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["3000", "14000",
                                                                      "all (26744)"]
 
 
 def test_a_point_without_a_label_shows_its_objects():
-    fig, _ = curve_plot([CurvePoint(1490.0, (5.0, 0.1), (6.0, 0.1), 2)], "t")
+    fig, _ = curve_plot({"CDR": [CurvePoint(1490.0, (5.0, 0.1), (6.0, 0.1), 2)]}, "t")
     assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["1490"]

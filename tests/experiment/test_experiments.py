@@ -134,7 +134,9 @@ SWEPT = {"demo": [{}], "demo_convnext": [{}], "fig3a": [{"sampling": v} for v in
          "fig4a": [{"decoder": v} for v in ("base", "dummy")],
          "fig4b": [{"beta": v} for v in ("0", "0.9", "0.99", "0.999")],
          "sim2real": [{}],
-         "learning_curve": [{"sampling.train_objects": v} for v in ("40", "null")]}
+         "learning_curve": [{"sampling.train_objects": v} for v in ("40", "null")],
+         "geometry_appearance": [{"head": v, "sampling.train_objects": "40"}
+                                 for v in ("appearance", "geometry", "both")]}
 
 
 @pytest.mark.parametrize("experiment", sorted(SWEPT))

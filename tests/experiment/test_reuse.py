@@ -73,3 +73,21 @@ def test_a_finished_job_is_reused_and_any_other_trains(tmp_path, test_cache):
     _, other, _ = job("other", 1, "fig3c")
     assert "reused_from" not in other["run"]
     assert other["metrics"]["mae_weighted"] != first["metrics"]["mae_weighted"]
+
+
+def test_a_job_run_again_into_its_own_folder_keeps_its_results_and_trains_nothing(
+        tmp_path, test_cache):
+    cfg = compose("train", [*TINY_RUN, "seed=0", "logger=none", "reuse_finished=true"],
+                  tmp_path, test_cache)
+    with open_dict(cfg):
+        cfg.paths.log_dir = str(tmp_path / "logs")
+    metric = run(cfg)
+    out = tmp_path / "run"
+    before = {name: (out / name).read_bytes() for name in ("metrics.json", "predictions.csv",
+                                                          "run.json")}
+    checkpoints = sorted(p.name for p in (out / "checkpoints").iterdir())
+    # a make target run again: the same config, the same sweep folder
+    assert run(cfg) == metric
+    assert {name: (out / name).read_bytes() for name in before} == before
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == checkpoints
+    assert "reused_from" not in json.loads(before["metrics.json"])["run"]

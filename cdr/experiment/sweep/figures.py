@@ -44,5 +44,5 @@ def draw_breakdown(folder: Path, breakdown: Breakdown) -> Path:
 def draw_learning_curve(folder: Path, points: list[CurvePoint], baseline: Series | None,
                         prior: Series | None) -> Path:
     """learning_curve.png: MAE against the training objects, the references flat."""
-    fig, _ = curve_plot(points, "MAE against training objects", baseline, prior)
+    fig, _ = curve_plot({"CDR": points}, "MAE against training objects", baseline, prior)
     return save_figure(folder, "learning_curve.png", fig)

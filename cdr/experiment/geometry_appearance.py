@@ -1,0 +1,301 @@
+"""Geometry against appearance (`make geometry-appearance DATA=synthetic`): what the crop's
+features add to a head that knows the box, and whether the Eq. (3) decoder still matters.
+
+    python -m cdr.experiment.geometry_appearance summary FOLDER
+    python -m cdr.experiment.geometry_appearance untested FOLDER
+
+FOLDER holds the make target's three sweeps (conf/experiment/geometry_appearance.yaml), each
+job a head (conf/head/: appearance, geometry, both) and a seed:
+- `detections/`: the base decoder over the training-set sizes, detection boxes;
+- `detections-dummy/`: the dummy decoder, all data, detection boxes;
+- `labels/`: both decoders, all data, label boxes; each job's `real/` holds eval.py's results
+  of that model on real frames with label boxes.
+
+`summary` writes `summary.md` (a table per box source, the paired comparisons across seeds
+against the geometry head and of the decoders, the real-frame results beside both pinhole
+priors per class and per distance bin with counts), `summary.json` (the same numbers) and
+`geometry_appearance.png` (weighted MAE against training objects, one line per head, the
+pinhole prior and the Monodepth2-like baseline flat). `untested` prints the `labels/` jobs
+whose `real/metrics.json` is missing or was computed from another checkpoint: the ones the
+make target tests on real frames."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from cdr.errors import ConfigError, DataError, one_line_errors
+from cdr.experiment.plots import BASELINE, CurvePoint, Series, curve_plot
+from cdr.experiment.sweep.aggregate import CATEGORIES, PRIOR_ROWS, runs_series
+from cdr.experiment.sweep.curve import TRAIN_OBJECTS_KEY, learning_curve
+from cdr.experiment.sweep.figures import save_figure
+from cdr.experiment.sweep.jobs import Job, read_jobs
+from cdr.experiment.sweep.paired import paired_comparison
+from cdr.io import atomic_write_json, atomic_write_text
+
+HEADS = ("appearance", "geometry", "both")
+#: the head every other is compared with, seed by seed
+REFERENCE = "geometry"
+DECODERS = ("base", "dummy")
+#: the sweeps of the make target: sub-folder -> what its jobs vary beside head and seed
+SWEEPS = {"detections": "detection boxes, base decoder, by training-set size",
+          "detections-dummy": "detection boxes, dummy decoder, all data",
+          "labels": "label boxes, both decoders, all data"}
+ALL = "null"
+REAL = "real"
+KINDS = ("weighted", "unweighted")
+
+
+def setting(job: Job) -> tuple[str, str, str]:
+    """(head, decoder, training-set size as asked for) of a job, the defaults filled in."""
+    return (job.overrides.get("head", "appearance"), job.overrides.get("decoder", "base"),
+            job.overrides.get(TRAIN_OBJECTS_KEY, ALL).replace("None", ALL))
+
+
+def grouped(jobs: list[Job]) -> dict[tuple[str, str, str], list[Job]]:
+    """The finished jobs by setting, in head order, then decoder, then size as they came."""
+    groups: dict[tuple[str, str, str], list[Job]] = {}
+    for job in jobs:
+        if job.metrics:
+            groups.setdefault(setting(job), []).append(job)
+    order = {h: i for i, h in enumerate(HEADS)}
+    return dict(sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], len(HEADS)),
+                                                        kv[0][1])))
+
+
+def real_metrics(job: Job) -> dict | None:
+    """eval.py's results on real frames of a label-box job, if computed from the checkpoint
+    its own metrics.json was; None otherwise."""
+    path = job.folder / REAL / "metrics.json"
+    if not job.metrics or not path.is_file():
+        return None
+    try:
+        result = json.loads(path.read_text())
+        tested = result["run"].get("checkpoint_sha256")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return result["metrics"] if tested and tested == job.run.get("checkpoint_sha256") else None
+
+
+def untested(folder: Path) -> list[Path]:
+    """The finished label-box jobs without real-frame results of their checkpoint."""
+    sweep = Path(folder) / "labels"
+    if not sweep.is_dir():
+        raise DataError(sweep, "no such sweep folder (run the label-box sweep first)")
+    return [job.folder for job in read_jobs(sweep) if job.metrics and real_metrics(job) is None]
+
+
+def _mean_sd(values: list[float]) -> list[float]:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    if not values:
+        return [float("nan"), float("nan")]
+    return [float(np.mean(values)), float(np.std(values, ddof=1)) if len(values) > 1 else 0.0]
+
+
+def _cell(value: list[float], n: int | None = None) -> str:
+    mean, sd = value
+    if not np.isfinite(mean):
+        return ""
+    text = f"{mean:.3f}" if n == 1 else f"{mean:.3f} ± {sd:.3f}"
+    return text if n is None else f"{text} (n={n})"
+
+
+def _references(groups: dict[tuple[str, str, str], list[Job]]) -> dict[str, Series]:
+    """The Monodepth2-like baseline (the same for every job: the first's) and both pinhole
+    priors, whose heights are fitted on each run's training objects: over the jobs that
+    trained on all data (on every job where none did)."""
+    jobs = ([j for key, js in groups.items() if key[2] == ALL for j in js]
+            or [j for js in groups.values() for j in js])
+    refs = {}
+    first = jobs[0].metrics
+    if first.get("baseline", {}).get("n"):
+        refs[BASELINE] = runs_series(f"{BASELINE}-like (on its {first['baseline']['n']} "
+                                     "objects)", [first["baseline"]], "class")
+    for key, name in PRIOR_ROWS.items():
+        if runs := [j.metrics[key] for j in jobs if j.metrics.get(key, {}).get("n")]:
+            refs[key] = runs_series(name, runs, "class")
+    return refs
+
+
+def _numbers(groups: dict[tuple[str, str, str], list[Job]]) -> dict:
+    """{"head/decoder/size": {"weighted": [mean, sd], "unweighted": ..., "runs", "objects"}}."""
+    return {"/".join(key): {**{kind: _mean_sd([j.metrics[f"mae_{kind}"] for j in js])
+                               for kind in KINDS},
+                            "runs": len(js),
+                            "objects": float(np.mean([j.run["balancing"]["train_objects"]
+                                                      for j in js]))}
+            for key, js in groups.items()}
+
+
+def _paired(groups: dict[tuple[str, str, str], list[Job]], against: str, vary: int
+            ) -> list[dict]:
+    """Seed by seed, each setting against the one that differs from it only in position
+    `vary` of (head, decoder, size), which is `against` there: series − reference."""
+    rows = []
+    for key, jobs in groups.items():
+        if key[vary] == against:
+            continue
+        ref = groups.get(key[:vary] + (against,) + key[vary + 1:])
+        if not ref:
+            continue
+        pair = paired_comparison({against: ref, key[vary]: jobs}).get(key[vary])
+        if pair is None:  # no seed in common
+            continue
+        rows.append({"setting": "/".join(key), "against": against, "seeds": pair["seeds"],
+                     **{kind: list(pair[kind]) for kind in KINDS},
+                     **{f"{kind}_lower": pair[f"{kind}_lower"] for kind in KINDS}})
+    return rows
+
+
+def _paired_table(title: str, rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    lines = ["", title, "", "| head / decoder / size | against | seeds | Δ weighted | lower "
+             "| Δ unweighted | lower |", "|---|---|---|---|---|---|---|"]
+    return lines + [f"| {r['setting']} | {r['against']} | {r['seeds']} | "
+                    f"{r['weighted'][0]:+.3f} ± {r['weighted'][1]:.3f} | {r['weighted_lower']} "
+                    f"| {r['unweighted'][0]:+.3f} ± {r['unweighted'][1]:.3f} | "
+                    f"{r['unweighted_lower']} |" for r in rows]
+
+
+def _size_name(size: str, objects: float) -> str:
+    return f"all ({objects:.0f})" if size == ALL else size
+
+
+def _results_table(groups: dict, refs: dict[str, Series]) -> list[str]:
+    """A row per setting (mean ± sd over seeds, n), then the references."""
+    numbers = _numbers(groups)
+    lines = ["| head | decoder | training objects | weighted | unweighted |",
+             "|---|---|---|---|---|"]
+    for key, value in numbers.items():
+        head, decoder, size = key.split("/")
+        lines.append(f"| {head} | {decoder} | {_size_name(size, value['objects'])} | "
+                     f"{_cell(value['weighted'], value['runs'])} | "
+                     f"{_cell(value['unweighted'], value['runs'])} |")
+    for ref in refs.values():
+        lines.append(f"| {ref.name} | | | {_cell(list(ref.weighted), ref.n_runs)} | "
+                     f"{_cell(list(ref.unweighted), ref.n_runs)} |")
+    return lines
+
+
+def _breakdown_tables(groups: dict, refs: dict[str, Series]) -> list[str]:
+    """Per class and per distance bin: a column per setting and per prior, counts given."""
+    first = next(iter(groups.values()))[0].metrics
+    lines = []
+    for kind, (categories, source) in CATEGORIES.items():
+        series = [runs_series("/".join(key[:2]), [j.metrics for j in js], kind)
+                  for key, js in groups.items()]
+        series += [runs_series(ref.name, [j.metrics[key] for js in groups.values()
+                                          for j in js], kind)
+                   for key, ref in refs.items() if key in PRIOR_ROWS]
+        lines += ["", f"| {source.replace('_', ' ')} | n | " + " | ".join(s.name for s in series)
+                  + " |", "|" + "---|" * (len(series) + 2)]
+        for cat in categories:
+            count = first[source].get(cat, {}).get("count")
+            if count:
+                lines.append(f"| {cat} | {count} | " + " | ".join(
+                    _cell([s.mean.get(cat, np.nan), s.spread.get(cat, np.nan)], s.n_runs)
+                    .split(" (n=")[0] for s in series) + " |")
+    return lines
+
+
+def _curve(groups: dict) -> tuple[dict[str, list[CurvePoint]], Series | None]:
+    """The detection sweep's points per head (base decoder), and the prior of its largest
+    training set."""
+    lines, prior = {}, None
+    for head in HEADS:
+        by_size = {f"{TRAIN_OBJECTS_KEY}={size}": js for (h, d, size), js in groups.items()
+                   if h == head and d == "base"}
+        if by_size:
+            lines[head], prior = learning_curve(by_size)
+    return lines, prior
+
+
+def _section(title: str, jobs: list[Job], text: list[str], out: dict, name: str,
+             breakdown: bool = False) -> dict:
+    """One box source's table and paired comparisons, added to `text` and `out[name]`."""
+    groups = grouped(jobs)
+    if not groups:
+        text += ["", f"## {title}", "", "No finished jobs."]
+        return groups
+    refs = _references(groups)
+    first = next(iter(groups.values()))[0].metrics
+    text += ["", f"## {title}", "", f"{first['n']} test objects; MAE in metres, mean ± "
+             "sample sd over seeds (n runs).", "", *_results_table(groups, refs)]
+    heads = _paired(groups, REFERENCE, 0)
+    decoders = _paired(groups, "base", 1)
+    text += _paired_table("Paired across seeds, each head against the geometry head (Δ = "
+                          "head − geometry; lower: seeds on which the head is lower):", heads)
+    text += _paired_table("Paired across seeds, the dummy decoder against the base (Δ = "
+                          "dummy − base):", decoders)
+    if breakdown:
+        text += _breakdown_tables(groups, refs)
+    out[name] = {"results": _numbers(groups), "paired_heads": heads,
+                 "paired_decoders": decoders,
+                 "references": {r.name: {"weighted": list(r.weighted),
+                                         "unweighted": list(r.unweighted)}
+                                for r in refs.values()}}
+    return groups
+
+
+def summarise(folder: str | Path) -> dict:
+    """summary.md, summary.json and geometry_appearance.png of the make target's folder;
+    returns summary.json's content."""
+    folder = Path(folder)
+    sweeps = {name: read_jobs(folder / name) for name in SWEEPS if (folder / name).is_dir()}
+    if not sweeps:
+        raise DataError(folder, "holds none of " + ", ".join(f"{s}/" for s in SWEEPS)
+                        + " (run `make geometry-appearance DATA=synthetic` first)")
+    text = ["# Geometry against appearance", "",
+            "Heads: appearance (the paper's CDR head on the frozen features), geometry (the "
+            "box inputs alone), both (features and box inputs)."]
+    out: dict = {"folder": str(folder)}
+    detections = sweeps.get("detections", []) + sweeps.get("detections-dummy", [])
+    groups = _section("Detection boxes, synthetic test split", detections, text, out,
+                      "detections")
+    labels = sweeps.get("labels", [])
+    _section("Label boxes, synthetic test split", labels, text, out, "labels")
+    real = [replace(j, metrics=m) for j in labels if (m := real_metrics(j)) is not None]
+    if real:
+        _section(f"Label boxes, real frames ({real[0].metrics['n']} objects)", real, text,
+                 out, "real", breakdown=True)
+    else:
+        text += ["", "## Real frames", "", "Not tested (no labels/*/real/metrics.json of the "
+                 "jobs' checkpoints: give REAL=<kitti object root>)."]
+    failed = [j for js in sweeps.values() for j in js if j.status != "finished"]
+    if failed:
+        text += ["", f"{len(failed)} job(s) did not finish:"] + [
+            f"- {j.folder}: {j.status}{': ' + j.error if j.error else ''}" for j in failed]
+    out["failed"] = [str(j.folder) for j in failed]
+    lines, prior = _curve(groups)
+    if lines:
+        refs = _references(groups)
+        fig, _ = curve_plot(lines, "Weighted MAE against training objects (detection boxes)",
+                            refs.get(BASELINE), prior, kinds=("weighted",))
+        out["figure"] = str(save_figure(folder, "geometry_appearance.png", fig))
+        text += ["", f"Figure: {Path(out['figure']).name}."]
+    atomic_write_text(folder / "summary.md", "\n".join(text) + "\n")
+    atomic_write_json(folder / "summary.json", out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    with one_line_errors():
+        if len(args) != 2 or args[0] not in ("summary", "untested"):
+            raise ConfigError("usage: python -m cdr.experiment.geometry_appearance "
+                              "summary|untested <folder of make geometry-appearance>")
+        if args[0] == "untested":
+            print("\n".join(str(p) for p in untested(Path(args[1]))))
+            return 0
+        summarise(args[1])
+        print((Path(args[1]) / "summary.md").read_text(), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
