@@ -134,6 +134,7 @@ class ModuleSpec:
     channels_last: bool
     box_inputs: bool
     image_features: bool
+    feature_dropout: float
 
     @classmethod
     def from_config(cls, cfg: DictConfig, protocol: ProtocolSpec, crop: CropSpec) -> ModuleSpec:
@@ -147,6 +148,10 @@ class ModuleSpec:
             raise ConfigError(f"model.widths: need one or more positive widths, got "
                               f"{list(cfg.model.widths or [])}")
         choice(cfg.model.save_backbone, "model.save_backbone", ("auto", True, False))
+        feature_dropout = number(cfg.model.get("feature_dropout", 0.0), "model.feature_dropout")
+        if not 0.0 <= feature_dropout < 1.0:
+            raise ConfigError(f"model.feature_dropout: must be in [0, 1), got "
+                              f"{cfg.model.feature_dropout}")
         _build("backbone", check_input_settings, cfg.backbone.name,
                cfg.backbone.get("input_size"),
                None if cfg.backbone.get("taps") is None else list(cfg.backbone.taps))
@@ -160,7 +165,8 @@ class ModuleSpec:
             normalize=protocol.normalize, focal=protocol.focal, protocol=protocol.name, lr=lr,
             save_backbone=cfg.model.save_backbone, channels_last=bool(cfg.model.channels_last),
             box_inputs=bool(cfg.model.get("box_inputs", False)),
-            image_features=bool(cfg.model.get("image_features", True)))
+            image_features=bool(cfg.model.get("image_features", True)),
+            feature_dropout=feature_dropout)
 
 
 @dataclass(frozen=True)
@@ -302,7 +308,8 @@ class RunSpec:
                 "loss": m.loss, "widths": list(m.widths), "normalize": m.normalize, "lr": m.lr,
                 "save_backbone": m.save_backbone, "channels_last": m.channels_last,
                 "focal": m.focal, "box_inputs": m.box_inputs,
-                "image_features": m.image_features, "protocol": m.protocol,
+                "image_features": m.image_features, "feature_dropout": m.feature_dropout,
+                "protocol": m.protocol,
                 "beta": self.beta, "seed": self.seed,
                 "class_weights": [float(w) for w in class_weights], "camera": camera,
                 "prior_heights": None if prior_heights is None

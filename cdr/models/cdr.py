@@ -28,15 +28,20 @@ class RegressionBlock(nn.Module):
     """A new LayerNorm over the features (eps 1e-6), then Linear + ReLU layers of the given
     widths (PyTorch's default init). `extra_dim` inputs (the box inputs, when the model takes
     them) join the normalised features before the first Linear; `in_dim` 0: no features, the
-    box inputs alone."""
+    box inputs alone. `feature_dropout` (training only) drops that share of the normalised
+    features, not the box inputs: not in the paper (0)."""
 
-    def __init__(self, in_dim: int, widths: Sequence[int] = DEFAULT_WIDTHS, extra_dim: int = 0):
+    def __init__(self, in_dim: int, widths: Sequence[int] = DEFAULT_WIDTHS, extra_dim: int = 0,
+                 feature_dropout: float = 0.0):
         super().__init__()
         if not widths or any(int(w) < 1 for w in widths):
             raise ValueError(f"model.widths: need one or more positive widths, got {widths}")
         if in_dim + extra_dim < 1:
             raise ValueError("RegressionBlock: no inputs (no features and no box inputs)")
+        if not 0.0 <= feature_dropout < 1.0:
+            raise ValueError(f"model.feature_dropout: must be in [0, 1), got {feature_dropout}")
         self.norm = nn.LayerNorm(in_dim, eps=1e-6) if in_dim else None
+        self.dropout = nn.Dropout(feature_dropout) if in_dim and feature_dropout else None
         layers: list[nn.Module] = []
         for w_in, w_out in zip([in_dim + extra_dim, *widths[:-1]], widths):
             layers += [nn.Linear(int(w_in), int(w_out)), nn.ReLU()]
@@ -45,6 +50,8 @@ class RegressionBlock(nn.Module):
 
     def forward(self, features: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         parts = [] if self.norm is None else [self.norm(features)]
+        if self.dropout is not None:
+            parts = [self.dropout(parts[0])]
         if extra is not None:
             parts.append(extra.to(features.dtype))
         return self.layers(torch.cat(parts, dim=1) if len(parts) > 1 else parts[0])
@@ -74,7 +81,7 @@ class CDRNet(nn.Module):
     def __init__(self, backbone: Backbone, decoder: str = "base",
                  widths: Sequence[int] = DEFAULT_WIDTHS, crop: CropSpec | None = None,
                  channels_last: bool = True, focal: str = "calib", box_inputs: bool = False,
-                 image_features: bool = True):
+                 image_features: bool = True, feature_dropout: float = 0.0):
         super().__init__()
         check_choice("focal", focal, FOCAL_MODES)
         self.crop = crop or CropSpec()
@@ -94,7 +101,8 @@ class CDRNet(nn.Module):
                              "head would have no input)")
         self.regression = RegressionBlock(backbone.out_dim if self.image_features else 0,
                                           tuple(widths),
-                                          len(BOX_INPUTS) if self.box_inputs else 0)
+                                          len(BOX_INPUTS) if self.box_inputs else 0,
+                                          float(feature_dropout))
         self.decoder = build_decoder(decoder)
         #: a1..a4 (base) or a1 (dummy)
         self.output_head = nn.Linear(self.regression.out_dim, self.decoder.n_outputs)

@@ -30,7 +30,8 @@ RUN_METRICS = "metrics.json"
 NET_PREFIX = "net."
 BACKBONE_PREFIX = NET_PREFIX + "backbone."
 #: the hyperparameters of CDRNet itself (missing ones, in older checkpoints, take its defaults)
-NET_SETTINGS = ("decoder", "widths", "channels_last", "focal", "box_inputs", "image_features")
+NET_SETTINGS = ("decoder", "widths", "channels_last", "focal", "box_inputs", "image_features",
+                "feature_dropout")
 #: what torch.load and Lightning raise for a file that is not a (whole) checkpoint
 UNREADABLE = (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, ValueError, EOFError,
               OSError, AttributeError)

@@ -55,7 +55,7 @@ class CDRModule(L.LightningModule):
                  channels_last: bool = True, protocol: str = "", beta: float | None = None,
                  seed: int = 0, camera: dict | None = None, focal: str = "calib",
                  prior_heights: Sequence[float] | None = None, box_inputs: bool = False,
-                 image_features: bool = True):
+                 image_features: bool = True, feature_dropout: float = 0.0):
         super().__init__()
         check_choice("loss", loss, sorted(LOSS_FUNCTIONS))
         if len(class_weights) != NUM_CLASSES:

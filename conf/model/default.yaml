@@ -7,3 +7,6 @@ widths: [512, 256, 128, 64, 32]
 save_backbone: auto
 # feed the backbone channels_last tensors (faster on CPU and GPU)
 channels_last: true
+# share of the normalised backbone features dropped in training (not the box inputs of
+# head=both); not in the paper (0)
+feature_dropout: 0.0

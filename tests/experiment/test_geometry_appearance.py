@@ -194,3 +194,16 @@ def test_a_geometry_head_on_the_fast_path_reads_no_feature_store(tmp_path, test_
     result = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert result["run"]["fast_path"] and "feature_store" not in result["run"]["timings"]
     assert result["metrics"]["n"] > 0
+
+
+def test_feature_dropout_reaches_the_network_and_a_bad_value_is_one_line(tmp_path, test_cache):
+    from cdr.errors import ConfigError
+    from cdr.models.checkpoint import build_net
+
+    spec = RunSpec.from_config(compose("train", ["head=both", "model.feature_dropout=0.3",
+                                                 "backbone=convnext_demo"], tmp_path,
+                                       test_cache))
+    net = build_net(spec.module_kwargs([1.0] * 7))
+    assert net.regression.dropout.p == 0.3
+    with pytest.raises(ConfigError, match=r"model.feature_dropout: must be in \[0, 1\)"):
+        RunSpec.from_config(compose("train", ["model.feature_dropout=1"], tmp_path, test_cache))

@@ -384,3 +384,25 @@ def test_base_decoder_overfits_far_better_than_dummy():
     assert mae_class_mean > 10  # distances 5-60 m: a per-class constant is far off
     assert mae_base < 0.25 * mae_dummy and mae_base < 0.25 * mae_class_mean
     assert math.isfinite(mae_dummy)
+
+
+def test_feature_dropout_drops_features_in_training_only_and_never_the_box_inputs():
+    from cdr.models.cdr import RegressionBlock
+
+    torch.manual_seed(0)
+    features, extra = torch.randn(64, 4) + 3.0, torch.randn(64, 2)
+    block = RegressionBlock(4, (1,), extra_dim=2, feature_dropout=0.5)
+    first = block.layers[0]
+    with torch.no_grad():
+        first.bias.zero_()
+        first.weight.copy_(torch.tensor([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]]))  # box inputs only
+    block.train()
+    assert torch.equal(block(features, extra), block.eval()(features, extra))
+    with torch.no_grad():
+        first.weight.copy_(torch.tensor([[1.0, 1.0, 1.0, 1.0, 0.0, 0.0]]))  # features only
+    plain = RegressionBlock(4, (1,), extra_dim=2)
+    plain.load_state_dict(block.state_dict())
+    assert torch.equal(block.eval()(features, extra), plain.eval()(features, extra))
+    assert not torch.equal(block.train()(features, extra), plain.train()(features, extra))
+    with pytest.raises(ValueError, match="model.feature_dropout"):
+        RegressionBlock(4, (1,), feature_dropout=1.0)
