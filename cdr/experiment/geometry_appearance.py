@@ -10,6 +10,9 @@ job a head (conf/head/: appearance, geometry, both) and a seed:
 - `detections-dummy/`: the dummy decoder, all data, detection boxes;
 - `labels/`: both decoders, all data, label boxes; each job's `real/` holds eval.py's results
   of that model on real frames with label boxes.
+Any other sweep folder named `detections-*` or `labels-*` (`hydra.sweep.dir=`) is read with
+them, and a setting such a sweep varies beside the head (`model.feature_dropout=0.5,0.8`) is
+named with its head ("both, model.feature_dropout=0.5"), a series of its own.
 
 `summary` writes `summary.md` (a table per box source, the paired comparisons across seeds
 against the geometry head and of the decoders, the real-frame results beside both pinhole
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,7 +37,7 @@ from cdr.experiment.plots import BASELINE, CurvePoint, Series, curve_plot
 from cdr.experiment.sweep.aggregate import CATEGORIES, PRIOR_ROWS, runs_series
 from cdr.experiment.sweep.curve import TRAIN_OBJECTS_KEY, learning_curve
 from cdr.experiment.sweep.figures import save_figure
-from cdr.experiment.sweep.jobs import Job, read_jobs
+from cdr.experiment.sweep.jobs import Job, read_jobs, swept_keys
 from cdr.experiment.sweep.paired import paired_comparison
 from cdr.io import atomic_write_json, atomic_write_text
 
@@ -45,26 +49,35 @@ DECODERS = ("base", "dummy")
 SWEEPS = {"detections": "detection boxes, base decoder, by training-set size",
           "detections-dummy": "detection boxes, dummy decoder, all data",
           "labels": "label boxes, both decoders, all data"}
+#: the box source of a sweep folder: its name up to the first "-"
+BOX_SOURCES = ("detections", "labels")
+#: what tells a job's setting apart, beside any other swept key
+SETTING_KEYS = ("head", "decoder", TRAIN_OBJECTS_KEY)
 ALL = "null"
 REAL = "real"
 KINDS = ("weighted", "unweighted")
 
 
-def setting(job: Job) -> tuple[str, str, str]:
-    """(head, decoder, training-set size as asked for) of a job, the defaults filled in."""
-    return (job.overrides.get("head", "appearance"), job.overrides.get("decoder", "base"),
+def setting(job: Job, other_keys: Sequence[str] = ()) -> tuple[str, str, str]:
+    """(head, decoder, training-set size as asked for) of a job, the defaults filled in; the
+    head names the job's values of `other_keys` (settings swept beside it)."""
+    head = job.overrides.get("head", "appearance") + "".join(
+        f", {k}={job.overrides[k]}" for k in other_keys if k in job.overrides)
+    return (head, job.overrides.get("decoder", "base"),
             job.overrides.get(TRAIN_OBJECTS_KEY, ALL).replace("None", ALL))
 
 
 def grouped(jobs: list[Job]) -> dict[tuple[str, str, str], list[Job]]:
     """The finished jobs by setting, in head order, then decoder, then size as they came."""
+    other = [k for k in swept_keys(jobs) if k not in SETTING_KEYS]
     groups: dict[tuple[str, str, str], list[Job]] = {}
     for job in jobs:
         if job.metrics:
-            groups.setdefault(setting(job), []).append(job)
+            groups.setdefault(setting(job, other), []).append(job)
     order = {h: i for i, h in enumerate(HEADS)}
-    return dict(sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], len(HEADS)),
-                                                        kv[0][1])))
+    return dict(sorted(groups.items(), key=lambda kv: (
+        order.get(kv[0][0].split(",")[0], len(HEADS)), kv[0][0] not in order, kv[0][0],
+        kv[0][1])))
 
 
 def real_metrics(job: Job) -> dict | None:
@@ -81,12 +94,24 @@ def real_metrics(job: Job) -> dict | None:
     return result["metrics"] if tested and tested == job.run.get("checkpoint_sha256") else None
 
 
+def sweeps(folder: Path) -> dict[str, list[Job]]:
+    """The jobs of each box source's sweep folders (`detections`, `detections-*`, `labels`,
+    `labels-*`)."""
+    found: dict[str, list[Job]] = {}
+    for sweep in sorted(p for p in Path(folder).iterdir() if p.is_dir()):
+        source = sweep.name.split("-", 1)[0]
+        if source in BOX_SOURCES:
+            found.setdefault(source, []).extend(read_jobs(sweep))
+    return found
+
+
 def untested(folder: Path) -> list[Path]:
     """The finished label-box jobs without real-frame results of their checkpoint."""
-    sweep = Path(folder) / "labels"
-    if not sweep.is_dir():
-        raise DataError(sweep, "no such sweep folder (run the label-box sweep first)")
-    return [job.folder for job in read_jobs(sweep) if job.metrics and real_metrics(job) is None]
+    labels = sweeps(Path(folder)).get("labels")
+    if labels is None:
+        raise DataError(Path(folder) / "labels", "no such sweep folder (run the label-box "
+                        "sweep first)")
+    return [job.folder for job in labels if job.metrics and real_metrics(job) is None]
 
 
 def _mean_sd(values: list[float]) -> list[float]:
@@ -207,7 +232,7 @@ def _curve(groups: dict) -> tuple[dict[str, list[CurvePoint]], Series | None]:
     """The detection sweep's points per head (base decoder), and the prior of its largest
     training set."""
     lines, prior = {}, None
-    for head in HEADS:
+    for head in dict.fromkeys(h for h, _, _ in groups):
         by_size = {f"{TRAIN_OBJECTS_KEY}={size}": js for (h, d, size), js in groups.items()
                    if h == head and d == "base"}
         if by_size:
@@ -246,18 +271,17 @@ def summarise(folder: str | Path) -> dict:
     """summary.md, summary.json and geometry_appearance.png of the make target's folder;
     returns summary.json's content."""
     folder = Path(folder)
-    sweeps = {name: read_jobs(folder / name) for name in SWEEPS if (folder / name).is_dir()}
-    if not sweeps:
+    found = sweeps(folder) if folder.is_dir() else {}
+    if not found:
         raise DataError(folder, "holds none of " + ", ".join(f"{s}/" for s in SWEEPS)
                         + " (run `make geometry-appearance DATA=synthetic` first)")
     text = ["# Geometry against appearance", "",
             "Heads: appearance (the paper's CDR head on the frozen features), geometry (the "
             "box inputs alone), both (features and box inputs)."]
     out: dict = {"folder": str(folder)}
-    detections = sweeps.get("detections", []) + sweeps.get("detections-dummy", [])
-    groups = _section("Detection boxes, synthetic test split", detections, text, out,
-                      "detections")
-    labels = sweeps.get("labels", [])
+    groups = _section("Detection boxes, synthetic test split", found.get("detections", []),
+                      text, out, "detections")
+    labels = found.get("labels", [])
     _section("Label boxes, synthetic test split", labels, text, out, "labels")
     real = [replace(j, metrics=m) for j in labels if (m := real_metrics(j)) is not None]
     if real:
@@ -266,7 +290,7 @@ def summarise(folder: str | Path) -> dict:
     else:
         text += ["", "## Real frames", "", "Not tested (no labels/*/real/metrics.json of the "
                  "jobs' checkpoints: give REAL=<kitti object root>)."]
-    failed = [j for js in sweeps.values() for j in js if j.status != "finished"]
+    failed = [j for js in found.values() for j in js if j.status != "finished"]
     if failed:
         text += ["", f"{len(failed)} job(s) did not finish:"] + [
             f"- {j.folder}: {j.status}{': ' + j.error if j.error else ''}" for j in failed]

@@ -207,3 +207,21 @@ def test_feature_dropout_reaches_the_network_and_a_bad_value_is_one_line(tmp_pat
     assert net.regression.dropout.p == 0.3
     with pytest.raises(ConfigError, match=r"model.feature_dropout: must be in \[0, 1\)"):
         RunSpec.from_config(compose("train", ["model.feature_dropout=1"], tmp_path, test_cache))
+
+
+def test_another_sweep_of_a_box_source_joins_as_a_series_of_its_own(folder):
+    for seed in range(3):  # both with feature dropout at all data, 0.2 below geometry
+        _job(folder / "detections-feature-dropout", seed, {
+            "head": "both", "sampling.train_objects": "null", "seed": seed,
+            "model.feature_dropout": "0.5"}, DETECTIONS[("geometry", "null")][seed] - 0.2,
+            objects=9000)
+    out = ga.summarise(folder)
+    name = "both, model.feature_dropout=0.5/base/null"
+    assert out["detections"]["results"][name]["weighted"] == pytest.approx([3.2, 0.0])
+    paired = {r["setting"]: r for r in out["detections"]["paired_heads"]}
+    assert paired[name]["weighted"] == pytest.approx([-0.2, 0.0])
+    assert paired[name]["weighted_lower"] == 3
+    # the make target's series keep their names
+    assert "both/base/null" in out["detections"]["results"]
+    assert list(out["detections"]["results"]).index(name) > list(
+        out["detections"]["results"]).index("both/dummy/null")
