@@ -298,8 +298,10 @@ def summarise(folder: str | Path) -> dict:
     lines, prior = _curve(groups)
     if lines:
         refs = _references(groups)
+        # room for every point within twice the prior's MAE; a point beyond is named
+        top = 2 * prior.weighted[0] if prior is not None else None
         fig, _ = curve_plot(lines, "Weighted MAE against training objects (detection boxes)",
-                            refs.get(BASELINE), prior, kinds=("weighted",))
+                            refs.get(BASELINE), prior, kinds=("weighted",), top=top)
         out["figure"] = str(save_figure(folder, "geometry_appearance.png", fig))
         text += ["", f"Figure: {Path(out['figure']).name}."]
     atomic_write_text(folder / "summary.md", "\n".join(text) + "\n")

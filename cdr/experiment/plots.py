@@ -105,11 +105,14 @@ class CurvePoint:
 
 
 def curve_plot(lines: dict[str, list[CurvePoint]], title: str, baseline: Series | None = None,
-               prior: Series | None = None, kinds: tuple[str, ...] = ("weighted", "unweighted")):
+               prior: Series | None = None, kinds: tuple[str, ...] = ("weighted", "unweighted"),
+               top: float | None = None):
     """MAE against the number of training objects (log axis), one line per entry of `lines`
     and MAE kind ("weighted", "unweighted"): mean ± spread over runs, n beside each point;
-    the references as flat lines. Returns (figure, drawn) with drawn = {line name: [(x, y),
-    ...]}, a line named "<name> <kind>"."""
+    the references as flat lines. `top`: the y axis ends there, and a point above it is
+    written at the top edge with its value (one failed run must not flatten every other
+    line). Returns (figure, drawn) with drawn = {line name: [(x, y), ...]}, a line named
+    "<name> <kind>"."""
     lines = {name: sorted(points, key=lambda p: p.objects) for name, points in lines.items()}
     ticks = {p.objects: p.tick for points in lines.values() for p in points}
     xs = sorted(ticks)
@@ -123,8 +126,14 @@ def curve_plot(lines: dict[str, list[CurvePoint]], title: str, baseline: Series 
                         label=f"{name}, {kind}")
             drawn[f"{name} {kind}"] = [(p.objects, y) for p, y in zip(points, ys)]
         for p in points:
-            ax.annotate(f"n={p.n_runs}", (p.objects, getattr(p, kinds[0])[0]),
-                        textcoords="offset points", xytext=(4, 6), fontsize=7)
+            value = getattr(p, kinds[0])[0]
+            if top is not None and value > top:
+                ax.annotate(f"{name}: {value:.2f} ± {getattr(p, kinds[0])[1]:.2f} (n={p.n_runs}), "
+                            "off the axis", (p.objects, top), textcoords="offset points",
+                            xytext=(4, -10), fontsize=7)
+                continue
+            ax.annotate(f"n={p.n_runs}", (p.objects, value), textcoords="offset points",
+                        xytext=(4, 6), fontsize=7)
     for ref, colour in ((baseline, "0.45"), (prior, "0.7")):
         if ref is None:
             continue
@@ -132,6 +141,8 @@ def curve_plot(lines: dict[str, list[CurvePoint]], title: str, baseline: Series 
             value = getattr(ref, kind)[0]
             ax.axhline(value, color=colour, linestyle=dash, label=f"{ref.name}, {kind}")
             drawn[f"{ref.name} {kind}"] = [(x, value) for x in xs]
+    if top is not None:
+        ax.set_ylim(0, top)
     ax.set_xscale("log")
     ax.set_xticks(xs, [ticks[x] for x in xs], rotation=30)
     ax.minorticks_off()

@@ -39,3 +39,14 @@ def test_ticks_are_the_requested_sizes(tmp_path):
 def test_a_point_without_a_label_shows_its_objects():
     fig, _ = curve_plot({"CDR": [CurvePoint(1490.0, (5.0, 0.1), (6.0, 0.1), 2)]}, "t")
     assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["1490"]
+
+
+def test_a_point_above_the_top_is_written_at_the_edge_with_its_value():
+    points = [CurvePoint(1500.0, (9.0, 6.0), (9.5, 6.0), 3), CurvePoint(3000.0, (3.0, 0.1),
+                                                                         (3.5, 0.1), 3)]
+    fig, drawn = curve_plot({"both": points}, "t", kinds=("weighted",), top=6.0)
+    ax = fig.axes[0]
+    assert ax.get_ylim() == (0.0, 6.0)
+    texts = [t.get_text() for t in ax.texts]
+    assert "both: 9.00 ± 6.00 (n=3), off the axis" in texts and "n=3" in texts
+    assert drawn["both weighted"] == [(1500.0, 9.0), (3000.0, 3.0)]  # the value, not the edge
