@@ -34,7 +34,7 @@ import numpy as np
 
 from cdr.errors import ConfigError, DataError, one_line_errors
 from cdr.experiment.plots import BASELINE, CurvePoint, Series, curve_plot
-from cdr.experiment.sweep.aggregate import CATEGORIES, PRIOR_ROWS, runs_series
+from cdr.experiment.sweep.aggregate import CATEGORIES, PRIOR_ROWS, mean_spread, runs_series
 from cdr.experiment.sweep.curve import TRAIN_OBJECTS_KEY, learning_curve
 from cdr.experiment.sweep.figures import save_figure
 from cdr.experiment.sweep.jobs import Job, read_jobs, swept_keys
@@ -114,13 +114,6 @@ def untested(folder: Path) -> list[Path]:
     return [job.folder for job in labels if job.metrics and real_metrics(job) is None]
 
 
-def _mean_sd(values: list[float]) -> list[float]:
-    values = [v for v in values if v is not None and np.isfinite(v)]
-    if not values:
-        return [float("nan"), float("nan")]
-    return [float(np.mean(values)), float(np.std(values, ddof=1)) if len(values) > 1 else 0.0]
-
-
 def _cell(value: list[float], n: int | None = None) -> str:
     mean, sd = value
     if not np.isfinite(mean):
@@ -148,7 +141,7 @@ def _references(groups: dict[tuple[str, str, str], list[Job]]) -> dict[str, Seri
 
 def _numbers(groups: dict[tuple[str, str, str], list[Job]]) -> dict:
     """{"head/decoder/size": {"weighted": [mean, sd], "unweighted": ..., "runs", "objects"}}."""
-    return {"/".join(key): {**{kind: _mean_sd([j.metrics[f"mae_{kind}"] for j in js])
+    return {"/".join(key): {**{kind: list(mean_spread([j.metrics[f"mae_{kind}"] for j in js]))
                                for kind in KINDS},
                             "runs": len(js),
                             "objects": float(np.mean([j.run["balancing"]["train_objects"]
