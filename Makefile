@@ -71,7 +71,7 @@ test-all: $(STAMP) ## run every test, the slow ones too
 lint: $(STAMP) ## ruff
 	$(PY) -m ruff check cdr tests *.py
 
-train: $(STAMP) ## the demo: synthetic data, the CDR head on frozen pretrained EfficientNet-Lite0 features (about 5 min from an empty cache on 2 CPU cores)
+train: $(STAMP) ## the demo: synthetic data, the CDR head on frozen pretrained EfficientNet-Lite0 features (about 3 min from an empty cache on 2 CPU cores)
 	$(PY) train.py experiment=demo
 
 synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 2.5 GB; make train does it too)
