@@ -304,6 +304,9 @@ def summarise(folder: str | Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    if args in (["-h"], ["--help"]):
+        print(__doc__)
+        return 0
     with one_line_errors():
         if len(args) != 2 or args[0] not in ("summary", "untested"):
             raise ConfigError("usage: python -m cdr.experiment.geometry_appearance "

@@ -181,6 +181,8 @@ def test_a_folder_without_the_sweeps_is_one_clear_error(tmp_path, capsys):
     assert stopped.value.code == 2
     err = capsys.readouterr().err
     assert "make geometry-appearance" in err and "Traceback" not in err
+    assert ga.main(["--help"]) == 0
+    assert capsys.readouterr().out.startswith("Geometry against appearance (`make geometry-appearance")
 
 
 def test_a_geometry_head_on_the_fast_path_reads_no_feature_store(tmp_path, test_cache):
