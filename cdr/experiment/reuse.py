@@ -17,7 +17,8 @@ costs time. Every job that writes its test results records itself in
 A reused job's folder gets the finished job's metrics.json and predictions.csv, with
 `run.reused_from` naming the folder they came from (its checkpoint stays there), and no
 TensorBoard events of its own; a job whose own folder holds the finished results (a make
-target run again into the same sweep folders) keeps them as they are. Without git there is no key and every job trains."""
+target run again into the same sweep folders) keeps them as they are. Without git there is
+no key and every job trains."""
 
 from __future__ import annotations
 
@@ -112,14 +113,23 @@ def finished_here(cfg: DictConfig, source: Path) -> bool:
     return source == Path(cfg.paths.output_dir).resolve()
 
 
+def _optimized_metric(cfg: DictConfig, metrics: dict) -> float:
+    """The metric a sweeper optimises, as a finished job's metrics.json recorded it."""
+    return float(metrics["run"]["optimized_metric"][cfg.optimized_metric])
+
+
+def kept_results(cfg: DictConfig, out: Path) -> float:
+    """The optimized metric of the finished results already in `out` (finished_here), left
+    as they are."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    log.info("reuse_finished: this config and code finished in this folder before; its "
+             "results kept, nothing trained")
+    return _optimized_metric(cfg, metrics)
+
+
 def reuse_results(cfg: DictConfig, source: Path, out: Path) -> float:
-    """Give `out` the results of the finished job in `source` (nothing to copy when it is
-    `out` itself); returns its optimized metric."""
+    """Give `out` the results of the finished job in `source`; returns its optimized metric."""
     metrics = json.loads((source / "metrics.json").read_text())
-    if finished_here(cfg, source):
-        log.info("reuse_finished: this config and code finished in this folder before; its "
-                 "results kept, nothing trained")
-        return float(metrics["run"]["optimized_metric"][cfg.optimized_metric])
     metrics["run"]["reused_from"] = str(source)
     for name in RESULT_FILES[1:]:
         with atomic_path(out / name) as tmp:
@@ -127,4 +137,4 @@ def reuse_results(cfg: DictConfig, source: Path, out: Path) -> float:
     atomic_write_json(out / "metrics.json", metrics)
     log.info("reuse_finished: this config and code finished in %s; its results copied, "
              "nothing trained", source)
-    return float(metrics["run"]["optimized_metric"][cfg.optimized_metric])
+    return _optimized_metric(cfg, metrics)

@@ -33,7 +33,13 @@ from cdr.experiment.records import (
     write_test_results,
 )
 from cdr.experiment.resume import epochs_done, last_checkpoint, resumed_config
-from cdr.experiment.reuse import finished_here, finished_job, record_finished, reuse_results
+from cdr.experiment.reuse import (
+    finished_here,
+    finished_job,
+    kept_results,
+    record_finished,
+    reuse_results,
+)
 from cdr.experiment.specs import DataSettings, JobSpec, RunSpec, started_overrides
 from cdr.models.checkpoint import checkpoint_record
 from cdr.training.checkpoints import AtomicCheckpointIO
@@ -93,8 +99,9 @@ def run(cfg: DictConfig) -> float:
     try:
         spec = RunSpec.from_config(cfg)
         if cfg.get("reuse_finished") and (source := finished_job(cfg)) is not None:
-            if not finished_here(cfg, source):
-                write_run_json(spec.job)
+            if finished_here(cfg, source):
+                return kept_results(cfg, out)
+            write_run_json(spec.job)
             return reuse_results(cfg, source, out)
         metric, finished = train(spec)
         if finished:

@@ -49,9 +49,10 @@ class RegressionBlock(nn.Module):
         self.out_dim = int(widths[-1])
 
     def forward(self, features: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        parts = [] if self.norm is None else [self.norm(features)]
-        if self.dropout is not None:
-            parts = [self.dropout(parts[0])]
+        parts = []
+        if self.norm is not None:
+            normalised = self.norm(features)
+            parts.append(normalised if self.dropout is None else self.dropout(normalised))
         if extra is not None:
             parts.append(extra.to(features.dtype))
         return self.layers(torch.cat(parts, dim=1) if len(parts) > 1 else parts[0])
