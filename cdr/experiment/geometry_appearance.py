@@ -114,12 +114,18 @@ def untested(folder: Path) -> list[Path]:
     return [job.folder for job in labels if job.metrics and real_metrics(job) is None]
 
 
-def _cell(value: list[float], n: int | None = None) -> str:
+def _cell(value: list[float], n: int) -> str:
+    """mean ± sd over n runs, the mean alone for one; empty for none."""
     mean, sd = value
     if not np.isfinite(mean):
         return ""
-    text = f"{mean:.3f}" if n == 1 else f"{mean:.3f} ± {sd:.3f}"
-    return text if n is None else f"{text} (n={n})"
+    return f"{mean:.3f}" if n == 1 else f"{mean:.3f} ± {sd:.3f}"
+
+
+def _counted(value: list[float], n: int) -> str:
+    """_cell with the number of runs."""
+    text = _cell(value, n)
+    return f"{text} (n={n})" if text else ""
 
 
 def _references(groups: dict[tuple[str, str, str], list[Job]]) -> dict[str, Series]:
@@ -184,19 +190,19 @@ def _size_name(size: str, objects: float) -> str:
     return f"all ({objects:.0f})" if size == ALL else size
 
 
-def _results_table(groups: dict, refs: dict[str, Series]) -> list[str]:
-    """A row per setting (mean ± sd over seeds, n), then the references."""
-    numbers = _numbers(groups)
+def _results_table(numbers: dict, refs: dict[str, Series]) -> list[str]:
+    """A row per setting of `numbers` (_numbers: mean ± sd over seeds, n), then the
+    references."""
     lines = ["| head | decoder | training objects | weighted | unweighted |",
              "|---|---|---|---|---|"]
     for key, value in numbers.items():
         head, decoder, size = key.split("/")
         lines.append(f"| {head} | {decoder} | {_size_name(size, value['objects'])} | "
-                     f"{_cell(value['weighted'], value['runs'])} | "
-                     f"{_cell(value['unweighted'], value['runs'])} |")
+                     f"{_counted(value['weighted'], value['runs'])} | "
+                     f"{_counted(value['unweighted'], value['runs'])} |")
     for ref in refs.values():
-        lines.append(f"| {ref.name} | | | {_cell(list(ref.weighted), ref.n_runs)} | "
-                     f"{_cell(list(ref.unweighted), ref.n_runs)} |")
+        lines.append(f"| {ref.name} | | | {_counted(list(ref.weighted), ref.n_runs)} | "
+                     f"{_counted(list(ref.unweighted), ref.n_runs)} |")
     return lines
 
 
@@ -217,7 +223,7 @@ def _breakdown_tables(groups: dict, refs: dict[str, Series]) -> list[str]:
             if count:
                 lines.append(f"| {cat} | {count} | " + " | ".join(
                     _cell([s.mean.get(cat, np.nan), s.spread.get(cat, np.nan)], s.n_runs)
-                    .split(" (n=")[0] for s in series) + " |")
+                    for s in series) + " |")
     return lines
 
 
@@ -234,16 +240,18 @@ def _curve(groups: dict) -> tuple[dict[str, list[CurvePoint]], Series | None]:
 
 
 def _section(title: str, jobs: list[Job], text: list[str], out: dict, name: str,
-             breakdown: bool = False) -> dict:
-    """One box source's table and paired comparisons, added to `text` and `out[name]`."""
+             breakdown: bool = False) -> tuple[dict, dict[str, Series]]:
+    """One box source's table and paired comparisons, added to `text` and `out[name]`;
+    returns its jobs by setting and its references."""
     groups = grouped(jobs)
     if not groups:
         text += ["", f"## {title}", "", "No finished jobs."]
-        return groups
+        return groups, {}
     refs = _references(groups)
+    numbers = _numbers(groups)
     first = next(iter(groups.values()))[0].metrics
     text += ["", f"## {title}", "", f"{first['n']} test objects; MAE in metres, mean ± "
-             "sample sd over seeds (n runs).", "", *_results_table(groups, refs)]
+             "sample sd over seeds (n runs).", "", *_results_table(numbers, refs)]
     heads = _paired(groups, REFERENCE, 0)
     decoders = _paired(groups, "base", 1)
     text += _paired_table("Paired across seeds, each head against the geometry head (Δ = "
@@ -252,12 +260,12 @@ def _section(title: str, jobs: list[Job], text: list[str], out: dict, name: str,
                           "dummy − base):", decoders)
     if breakdown:
         text += _breakdown_tables(groups, refs)
-    out[name] = {"results": _numbers(groups), "paired_heads": heads,
+    out[name] = {"results": numbers, "paired_heads": heads,
                  "paired_decoders": decoders,
                  "references": {r.name: {"weighted": list(r.weighted),
                                          "unweighted": list(r.unweighted)}
                                 for r in refs.values()}}
-    return groups
+    return groups, refs
 
 
 def summarise(folder: str | Path) -> dict:
@@ -272,8 +280,8 @@ def summarise(folder: str | Path) -> dict:
             "Heads: appearance (the paper's CDR head on the frozen features), geometry (the "
             "box inputs alone), both (features and box inputs)."]
     out: dict = {"folder": str(folder)}
-    groups = _section("Detection boxes, synthetic test split", found.get("detections", []),
-                      text, out, "detections")
+    groups, refs = _section("Detection boxes, synthetic test split",
+                            found.get("detections", []), text, out, "detections")
     labels = found.get("labels", [])
     _section("Label boxes, synthetic test split", labels, text, out, "labels")
     real = [replace(j, metrics=m) for j in labels if (m := real_metrics(j)) is not None]
@@ -290,7 +298,6 @@ def summarise(folder: str | Path) -> dict:
     out["failed"] = [str(j.folder) for j in failed]
     lines, prior = _curve(groups)
     if lines:
-        refs = _references(groups)
         # room for every point within twice the prior's MAE; a point beyond is named
         top = 2 * prior.weighted[0] if prior is not None else None
         fig, _ = curve_plot(lines, "Weighted MAE against training objects (detection boxes)",
