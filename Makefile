@@ -74,7 +74,7 @@ lint: $(STAMP) ## ruff
 train: $(STAMP) ## the demo: synthetic data, the CDR head on frozen pretrained EfficientNet-Lite0 features (about 3 min from an empty cache on 2 CPU cores)
 	$(PY) train.py experiment=demo
 
-synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 5 min, 2.5 GB; make train does it too)
+synthetic: $(STAMP) ## generate the demo's synthetic data set now (about 35 s on 2 cores, 2.5 GB; make train does it too)
 	$(PY) -m cdr.synthetic synthetic_demo
 
 # real frames: a KITTI object root (holds training/{image_2,velodyne,calib,label_2}); the

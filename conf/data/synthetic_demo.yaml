@@ -1,5 +1,5 @@
 # The synthetic data set of the demo (`make train`): 1000 frames, about 3 100 prepared
-# objects, generated in about 5 minutes on two busy cores, 2.5 GB. Every generator parameter
+# objects, generated in about 35 s on two cores, 2.5 GB. Every generator parameter
 # is synthetic.yaml's; only the size differs.
 #   python prepare.py data=synthetic_demo
 defaults:
