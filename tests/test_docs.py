@@ -227,7 +227,7 @@ def run_help(argv0: str, module: bool) -> tuple[int, str]:
     from hydra.core.global_hydra import GlobalHydra
 
     out = io.StringIO()
-    old_argv = sys.argv
+    old_argv, old_environ = sys.argv, dict(os.environ)
     sys.argv = [argv0, "--help"]
     code = 0
     try:
@@ -246,6 +246,10 @@ def run_help(argv0: str, module: bool) -> tuple[int, str]:
                 code = 1
     finally:
         sys.argv = old_argv
+        # the entry points set variables for the processes they start (cli's
+        # HYDRA_FULL_ERROR): this process's later subprocesses must not inherit them
+        os.environ.clear()
+        os.environ.update(old_environ)
         GlobalHydra.instance().clear()
     return code, out.getvalue()
 

@@ -45,6 +45,9 @@ def hydra_error_line(err: BaseException) -> str:
 
 #: whether the user set HYDRA_FULL_ERROR=1 (then Hydra's tracebacks stay)
 _traceback_asked = False
+#: the user's own HYDRA_FULL_ERROR, for the processes a run starts: they inherit cli's 1 (a
+#: DDP rank runs the script again with this environment), which the user did not ask for
+USER_FULL_ERROR = "CDR_USER_HYDRA_FULL_ERROR"
 
 
 @contextmanager
@@ -67,7 +70,8 @@ def cli(hydra_main: Callable) -> None:
     are one line (`one_line`)."""
     global _traceback_asked
     register_resolvers()
-    _traceback_asked = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    asked = os.environ.setdefault(USER_FULL_ERROR, os.environ.get("HYDRA_FULL_ERROR", ""))
+    _traceback_asked = asked == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
     with one_line():
         hydra_main()

@@ -229,6 +229,25 @@ def test_the_command_line_gets_one_line(override, start, tmp_path, test_cache):
     assert not (tmp_path / "logs").exists() or not list((tmp_path / "logs").rglob("*.ckpt"))
 
 
+@pytest.mark.parametrize("asked", [True, False])
+def test_hydra_s_traceback_only_where_the_user_asked_for_it(asked, tmp_path, test_cache):
+    """HYDRA_FULL_ERROR=1 of the user's keeps Hydra's traceback; the same variable inherited
+    from a run (cli sets it, and a DDP rank runs the script again) does not."""
+    from cdr.experiment.entry import USER_FULL_ERROR
+
+    env = {k: v for k, v in os.environ.items() if k != USER_FULL_ERROR}
+    env["HYDRA_FULL_ERROR"] = "1"
+    if not asked:
+        env[USER_FULL_ERROR] = ""  # what cli leaves for the processes a run starts
+    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), "foo=bar",
+                           f"paths.log_dir={tmp_path / 'logs'}"], capture_output=True,
+                          text=True, timeout=120, env=env)
+    if asked:
+        assert proc.returncode != 0 and "Traceback" in proc.stderr, proc.stderr[-2000:]
+    else:
+        assert_one_line(proc, "Could not override 'foo'")
+
+
 @pytest.mark.parametrize("args, start", [
     (["ckpt=x", "+batchsize=8"], "+batchsize: no part of cdr reads this key, so it would be "
                                  "ignored (did you mean batch_size?)"),
