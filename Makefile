@@ -59,16 +59,14 @@ $(STAMP): pyproject.toml
 install: $(STAMP) ## create .venv and install the project (TORCH=... to choose the torch build)
 
 # test processes (pytest-xdist): each runs its tests on one torch thread; 0 runs them in this
-# process alone. worksteal: a process that runs out of tests takes some of the other's, so
-# neither waits idle at the end while the other finishes a queue of long ones
+# process alone
 TEST_WORKERS ?= 2
-XDIST = -n $(TEST_WORKERS) --dist worksteal
 
 test: $(STAMP) ## run the test suite (slow tests excluded; TEST_WORKERS processes)
-	$(PY) -m pytest -q $(XDIST)
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 test-all: $(STAMP) ## run every test, the slow ones too
-	$(PY) -m pytest -q $(XDIST) -m "slow or not slow"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "slow or not slow"
 
 lint: $(STAMP) ## ruff
 	$(PY) -m ruff check cdr tests *.py
