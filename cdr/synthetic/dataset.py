@@ -16,7 +16,6 @@ import os
 import sys
 from collections import Counter
 from dataclasses import dataclass
-from itertools import chain
 from pathlib import Path
 
 import cv2
@@ -262,16 +261,10 @@ def _ensure_dataset(root: Path, p, num_workers: int) -> None:
         for i in tqdm(todo, **bar):
             records.update(job(i))
     else:
-        # the server imports the generator once; its forks start at once. One frame first,
-        # alone: in a fresh checkout it compiles numba's kernels into their cache, and the
-        # other workers load them from there instead of each compiling them too (about 20 s
-        # of a core each)
-        with worker_pool(num_workers, __name__, _init_worker) as pool, \
-                tqdm(**bar) as progress:
-            for frame in chain([pool.apply(job, (todo[0],))],
-                               pool.imap_unordered(job, todo[1:])):
+        # the server imports the generator once; its forks start at once
+        with worker_pool(num_workers, __name__, _init_worker) as pool:
+            for frame in tqdm(pool.imap_unordered(job, todo), **bar):
                 records.update(frame)
-                progress.update()
     sets = root / "ImageSets"
     pool_ids, test_ids = split_lists(p)
     atomic_write_text(sets / "pool.txt", "".join(f"{i}\n" for i in pool_ids))
