@@ -230,7 +230,7 @@ def test_the_command_line_gets_one_line(override, start, tmp_path, test_cache):
 
 
 @pytest.mark.parametrize("asked", [True, False])
-def test_hydra_s_traceback_only_where_the_user_asked_for_it(asked, tmp_path, test_cache):
+def test_hydra_s_traceback_only_where_the_user_asked_for_it(asked, tmp_path):
     """HYDRA_FULL_ERROR=1 of the user's keeps Hydra's traceback; the same variable inherited
     from a run (cli sets it, and a DDP rank runs the script again) does not."""
     from cdr.experiment.entry import USER_FULL_ERROR
