@@ -39,12 +39,14 @@ from cdr.io import (
 )
 from cdr.synthetic.detector import detect
 from cdr.synthetic.formats import calib_text, label_lines
+from cdr.synthetic.heap import keep_freed_memory
 from cdr.synthetic.monodepth import scaled_disparity
 from cdr.synthetic.params import as_plain, check_params
+from cdr.synthetic.png import encode_png
 from cdr.synthetic.render import render
 from cdr.synthetic.scanner import scan
 from cdr.synthetic.scene import sample_scene
-from cdr.workers import worker_pool
+from cdr.workers import map_unordered
 
 log = logging.getLogger(__name__)
 
@@ -82,12 +84,8 @@ def generate_frame(p, root: Path, index: int) -> None:
     detections = detect(scene, rendered.views, p, _rng(p.seed, index, "detector"))
     disparity = scaled_disparity(rendered.depth, p, _rng(p.seed, index, "disparity"))
     paths = frame_paths(root, index)
-    ok, png = cv2.imencode(".png", cv2.cvtColor(rendered.image, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_PNG_COMPRESSION, p.image.png_compression])
-    if not ok:
-        raise RuntimeError(f"{paths['image_2']}: PNG encoding failed")
     with atomic_path(paths["image_2"]) as tmp:
-        tmp.write_bytes(png.tobytes())
+        tmp.write_bytes(encode_png(rendered.image, p.image.png_compression))
     atomic_write_text(paths["calib"], calib_text(scene.rig))
     with atomic_path(paths["velodyne"]) as tmp:
         tmp.write_bytes(points.astype("<f4").tobytes())
@@ -173,6 +171,7 @@ def _as_recorded(path: str, record: dict) -> bool:
 
 def _init_worker():
     cv2.setNumThreads(1)
+    keep_freed_memory()
 
 
 def split_lists(p) -> tuple[list[str], list[str]]:
@@ -257,14 +256,14 @@ def _ensure_dataset(root: Path, p, num_workers: int) -> None:
     job = _Generate(p, root)
     bar = dict(total=len(todo), desc=f"synthetic {root.name}", unit="frame", file=sys.stderr,
                smoothing=0.1)
-    if num_workers <= 0 or len(todo) <= 1:
-        for i in tqdm(todo, **bar):
-            records.update(job(i))
-    else:
-        # the server imports the generator once; its forks start at once
-        with worker_pool(num_workers, __name__, _init_worker) as pool:
-            for frame in tqdm(pool.imap_unordered(job, todo), **bar):
-                records.update(frame)
+    if num_workers <= 0:
+        keep_freed_memory()  # this process is the generator's, as asked
+    # with workers: the pool's server imports the generator once, and its forks start at
+    # once; this process makes frames until then (its heap left as it is)
+    frames = (map(job, todo) if num_workers <= 0 or len(todo) <= 1 else
+              map_unordered(job, todo, num_workers, __name__, _init_worker))
+    for frame in tqdm(frames, **bar):
+        records.update(frame)
     sets = root / "ImageSets"
     pool_ids, test_ids = split_lists(p)
     atomic_write_text(sets / "pool.txt", "".join(f"{i}\n" for i in pool_ids))

@@ -2,7 +2,9 @@
 tens of megabytes (images, depth maps, ray and pixel tables); by default glibc maps each
 large block afresh and unmaps it when freed, so the next frame touches new pages, a page
 fault per 4 kB (about a fifth of a frame's time). Served from the heap and not trimmed, the
-blocks are reused. Elsewhere (other C libraries) this is a no-op."""
+blocks are reused. Elsewhere (other C libraries) this is a no-op. Set in the generator's
+workers, and in a caller's process only where it asked for no workers: the allocator of a
+training process is its own."""
 
 from __future__ import annotations
 

@@ -189,7 +189,7 @@ SCHEMA: dict[str, Any] = {
     "seed": integer(0),
     "frames": integer(1),
     "test_fraction": real(0.0, 1.0),
-    "image": {"width": integer(64), "height": integer(32), "png_compression": integer(0, 9)},
+    "image": {"width": integer(64), "height": integer(32), "png_compression": integer(1, 9)},
     "camera": {
         "focal_px": normal(100.0), "cx_px": normal(), "cy_px": normal(),
         "height_m": normal(0.3), "pitch_deg": normal(-10.0, 10.0), "roll_deg": normal(-10.0, 10.0),

@@ -16,7 +16,6 @@ import numpy as np
 
 from cdr.synthetic.camera import camera
 from cdr.synthetic.geometry import all_box_corners
-from cdr.synthetic.heap import keep_freed_memory
 from cdr.synthetic.raycast import (
     SKY,
     Caster,
@@ -71,7 +70,6 @@ def _haze_exponent(ident, depth, ray_scale, rate):
 
 
 def render(scene: Scene, p, rng: np.random.Generator) -> Rendered:
-    keep_freed_memory()
     rig, light = scene.rig, scene.light
     H, W = rig.height, rig.width
     cast = Caster(scene)

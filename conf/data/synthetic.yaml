@@ -36,7 +36,7 @@ synthetic:
   image:
     width: 1242
     height: 375
-    # zlib level of the PNG encoder (fixed: the bytes depend on it)
+    # zlib level of the PNG encoder, 1-9 (fixed: the bytes depend on it)
     png_compression: 1
   camera:
     # KITTI's rectified cameras: P_i = K [I | t_i]. f, cx, cy vary a little per frame, like
