@@ -7,6 +7,7 @@ import multiprocessing as mp
 import multiprocessing.forkserver
 import signal
 import sys
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -77,32 +78,40 @@ def map_unordered(job: Callable, items: Iterable, num_workers: int, preload: str
     """job(item) for every item, in any order: by a `worker_pool`, and by this process while
     the pool starts. The pool's server imports `preload` before it forks the first worker
     (about 0.65 s for the generator, a fifth of 60 frames' time on two cores), and this
-    process would only wait meanwhile. Spawned workers need no server: there the pool does
-    all."""
+    process would only wait meanwhile. The workers start once this process has done its
+    first item: what a first item compiles and caches on disk (the generator's numba
+    kernels, half a minute in a fresh checkout) is then compiled once, and the workers load
+    it. Spawned workers need no server: there the pool does all."""
     pending = deque(items)
     if not _has_forkserver():
         with worker_pool(num_workers, preload, initializer) as pool:
             yield from pool.imap_unordered(job, pending)
         return
     ctx = _context(preload)
+    first_done = threading.Event()
 
     def start():
-        # the workers start on the items left as soon as they are there; this process ends
-        # the job it is doing, and takes no other
         pool = _pool(ctx, num_workers, initializer)
+        first_done.wait()
+        # the workers start on the items left; this process ends the job it is doing, and
+        # takes no other
         return pool, pool.imap_unordered(job, _taken(pending))
 
     with ThreadPoolExecutor(1, thread_name_prefix="cdr-worker-pool") as starter:
         starting = starter.submit(start)
         try:
             for item in _taken(pending):
-                yield job(item)
+                result = job(item)
+                first_done.set()
+                yield result
                 if starting.done():
                     break
         except BaseException:  # a job's error, Ctrl-C, or the caller stopped early
+            first_done.set()
             if starting.exception() is None:
                 starting.result()[0].terminate()
             raise
+        first_done.set()  # (no items at all)
     pool, results = starting.result()
     with pool:
         yield from results
