@@ -351,3 +351,41 @@ def test_ctrl_c_while_preparing_is_one_line(kitti_object_root, tmp_path):
                      "resume=<run folder>)"]
     assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
     assert not list((tmp_path / "cache").rglob("*.tmp"))
+
+
+CTRL_C_GENERATING = """
+import os, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as CTRL_C
+import cdr.synthetic.dataset as dataset
+from cdr.errors import one_line_errors
+from tests.synthetic_helpers import preset_params
+after = int(sys.argv[2])
+real = dataset.map_unordered
+
+def frames(*args, **kwargs):
+    for n, frame in enumerate(real(*args, **kwargs), 1):
+        if n == after:  # the user presses Ctrl-C
+            os.killpg(os.getpgid(0), signal.SIGINT)
+        yield frame
+
+dataset.map_unordered = frames
+with one_line_errors():
+    dataset.ensure_dataset(sys.argv[1], preset_params(), num_workers=2)
+"""
+
+
+def test_ctrl_c_while_generating_is_one_line(tmp_path):
+    # after its first frame this process makes more while the pool starts (Ctrl-C while the
+    # workers make them is as while preparing)
+    root = tmp_path / "s"
+    proc = subprocess.run([sys.executable, "-c", CTRL_C_GENERATING, str(root), "1"],
+                          capture_output=True, text=True, timeout=180, start_new_session=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 130, proc.stderr[-3000:]
+    lines = [ln for ln in proc.stderr.replace("\r", "\n").splitlines() if ln.startswith("error")]
+    assert lines == ["error: interrupted (Ctrl-C); nothing half-written was left: run the "
+                     "same command again to go on from the caches (a training run: "
+                     "resume=<run folder>)"]
+    assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
+    assert not list(root.rglob("*.tmp"))
+    assert not (root / "summary.json").exists()
