@@ -341,8 +341,15 @@ def test_ctrl_c_while_preparing_is_one_line(kitti_object_root, tmp_path):
             name = f"{i:06d}{suffix}"
             (root / "training" / part / name).symlink_to(kitti_object_root / "training" / part
                                                          / name)
-    proc = subprocess.run([sys.executable, "-c", CTRL_C, str(root), str(tmp_path / "cache")],
-                          capture_output=True, text=True, timeout=120, start_new_session=True,
+    assert_ctrl_c_is_one_line(CTRL_C, str(root), str(tmp_path / "cache"), timeout=120)
+    assert not list((tmp_path / "cache").rglob("*.tmp"))
+
+
+def assert_ctrl_c_is_one_line(script: str, *args: str, timeout: int) -> None:
+    """Run `script`, which presses Ctrl-C itself, in a process group of its own: it ends
+    with exit code 130 and one line, no traceback."""
+    proc = subprocess.run([sys.executable, "-c", script, *args], capture_output=True,
+                          text=True, timeout=timeout, start_new_session=True,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 130, proc.stderr[-3000:]
     lines = [ln for ln in proc.stderr.replace("\r", "\n").splitlines() if ln.startswith("error")]
@@ -350,7 +357,6 @@ def test_ctrl_c_while_preparing_is_one_line(kitti_object_root, tmp_path):
                      "same command again to go on from the caches (a training run: "
                      "resume=<run folder>)"]
     assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
-    assert not list((tmp_path / "cache").rglob("*.tmp"))
 
 
 CTRL_C_GENERATING = """
@@ -359,12 +365,11 @@ signal.signal(signal.SIGINT, signal.default_int_handler)  # as CTRL_C
 import cdr.synthetic.dataset as dataset
 from cdr.errors import one_line_errors
 from tests.synthetic_helpers import preset_params
-after = int(sys.argv[2])
 real = dataset.map_unordered
 
 def frames(*args, **kwargs):
     for n, frame in enumerate(real(*args, **kwargs), 1):
-        if n == after:  # the user presses Ctrl-C
+        if n == 1:  # the user presses Ctrl-C
             os.killpg(os.getpgid(0), signal.SIGINT)
         yield frame
 
@@ -378,14 +383,6 @@ def test_ctrl_c_while_generating_is_one_line(tmp_path):
     # after its first frame this process makes more while the pool starts (Ctrl-C while the
     # workers make them is as while preparing)
     root = tmp_path / "s"
-    proc = subprocess.run([sys.executable, "-c", CTRL_C_GENERATING, str(root), "1"],
-                          capture_output=True, text=True, timeout=180, start_new_session=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.returncode == 130, proc.stderr[-3000:]
-    lines = [ln for ln in proc.stderr.replace("\r", "\n").splitlines() if ln.startswith("error")]
-    assert lines == ["error: interrupted (Ctrl-C); nothing half-written was left: run the "
-                     "same command again to go on from the caches (a training run: "
-                     "resume=<run folder>)"]
-    assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
+    assert_ctrl_c_is_one_line(CTRL_C_GENERATING, str(root), timeout=180)
     assert not list(root.rglob("*.tmp"))
     assert not (root / "summary.json").exists()
